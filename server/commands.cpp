@@ -1,0 +1,186 @@
+#include "server/commands.hpp"
+
+#include <cstdio>
+#include <filesystem>
+#include <iostream>
+#include <map>
+
+#include "server/cli_util.hpp"
+#include "solver/bench.hpp"
+#include "solver/output.hpp"
+#include "solver/runs.hpp"
+#include "solver/scenario.hpp"
+
+namespace conedem::cli {
+
+namespace {
+
+struct Command {
+  const char* name;
+  const char* summary;
+  int (*fn)(int, char**);
+};
+
+const char* kUsage =
+    "usage: conedem <command> [options]\n"
+    "\n"
+    "ConeDEM: DEM simulation and calibration of soil cone-penetrometer tests.\n"
+    "\n"
+    "commands:\n";
+
+int cmd_help(int, char**);
+
+const std::vector<Command>& commands() {
+  static const std::vector<Command> list = {
+      {"defaults", "print the fully resolved default scenario as JSON", cmd_defaults},
+      {"settle", "prepare a settled sample: deposit, trim, settle", cmd_settle},
+      {"bench", "throughput benchmark on the peer reference problems", cmd_bench},
+      {"help", "show this help", cmd_help},
+  };
+  return list;
+}
+
+int cmd_help(int, char**) {
+  std::printf("%s", kUsage);
+  for (const auto& c : commands()) std::printf("  %-10s %s\n", c.name, c.summary);
+  std::printf("\nRun 'conedem <command> --help' for the options of a command.\n");
+  return 0;
+}
+
+// Reads and validates a scenario file; an absent path gives the defaults.
+Scenario load_scenario(const std::string& path) {
+  if (path.empty()) return Scenario{};
+  json j;
+  try {
+    j = json::parse(read_text_file(path));
+  } catch (const json::parse_error& e) {
+    throw ConfigError("(file " + path + ")", std::string("malformed JSON: ") + e.what());
+  }
+  return scenario_from_json(j);
+}
+
+// An output folder that already holds a run is not overwritten silently.
+void check_out_dir(const std::string& dir) {
+  if (std::filesystem::exists(dir + "/summary.json"))
+    throw UsageError("output folder " + dir + " already holds a run (summary.json); choose another --out");
+}
+
+}  // namespace
+
+int cmd_defaults(int argc, char** argv) {
+  Args args(argc, argv, 2, {}, {});
+  if (args.help()) {
+    std::printf("usage: conedem defaults\n\nPrints the fully resolved default scenario (SI units) as JSON.\n");
+    return 0;
+  }
+  std::printf("%s\n", scenario_to_json(Scenario{}).dump(2).c_str());
+  return 0;
+}
+
+int cmd_settle(int argc, char** argv) {
+  Args args(argc, argv, 2, {"config", "out"}, {"quiet"});
+  if (args.help()) {
+    std::printf(
+        "usage: conedem settle --config FILE --out DIR [--quiet]\n\n"
+        "Generates particles in the container, deposits them under gravity, trims to the model\n"
+        "height and settles again. Writes DIR/summary.json (n_particles, porosity,\n"
+        "mean_coordination, max_overlap_ratio, steps, dt_s, wall_s), DIR/sample.ckpt (restartable\n"
+        "checkpoint), DIR/settle.csv and the VTU series DIR/settle.pvd.\n"
+        "  --config FILE  scenario JSON (any key omitted takes its default; see 'conedem defaults')\n"
+        "  --out DIR      output folder\n"
+        "  --quiet        no progress output\n");
+    return 0;
+  }
+  const Scenario s = load_scenario(args.get("config"));
+  const std::string out = args.require("out");
+  check_out_dir(out);
+  ProgressPrinter printer(args.has("quiet"));
+  RunContext ctx{out, [&](const Progress& p) { printer(p); }, nullptr};
+  const json summary = run_settle(s, ctx);
+  printer.finish();
+  json brief = summary;
+  brief.erase("config");
+  std::printf("%s\n", brief.dump(2).c_str());
+  return 0;
+}
+
+int cmd_bench(int argc, char** argv) {
+  Args args(argc, argv, 2, {"n", "steps", "threads", "dump", "repeat"}, {"json"});
+  if (args.help() || args.positional().empty()) {
+    std::printf(
+        "usage: conedem bench settle|dense [--n N] [--steps S] [--threads T] [--repeat R] [--json] [--dump FILE]\n\n"
+        "Runs a peer reference problem of the benchmark suite (same lattice and parameters as the\n"
+        "LAMMPS and LIGGGHTS decks) and prints particle-steps per second of the stepping loop and\n"
+        "the peak resident memory.\n"
+        "  --n N        particles (default 10000)\n"
+        "  --steps S    steps (default 1000)\n"
+        "  --threads T  threads (default 1)\n"
+        "  --repeat R   repeat and report the median (default 1)\n"
+        "  --json       one JSON line per run: particle_steps_per_s, wall_s, peak_rss_mb, threads\n"
+        "  --dump FILE  final state 'id x y z vx vy vz wx wy wz' for the equivalence check\n");
+    return args.help() ? 0 : 2;
+  }
+  const std::string problem = args.positional()[0];
+  if (problem != "settle" && problem != "dense") throw UsageError("unknown bench problem '" + problem + "'");
+  const long long n = args.get_int("n", 10000), steps = args.get_int("steps", 1000);
+  const int threads = static_cast<int>(args.get_int("threads", 1));
+  const int repeat = static_cast<int>(args.get_int("repeat", 1));
+  if (n < 2 || n > 2000000) throw UsageError("--n must be in [2, 2000000]");
+  if (steps < 1) throw UsageError("--steps must be >= 1");
+  if (threads < 1 || threads > 256) throw UsageError("--threads must be in [1, 256]");
+  if (repeat < 1) throw UsageError("--repeat must be >= 1");
+  std::vector<double> rates;
+  for (int r = 0; r < repeat; ++r) {
+    const BenchResult b = run_bench(problem, static_cast<size_t>(n), steps, threads, args.get("dump"));
+    rates.push_back(b.particle_steps_per_s);
+    if (args.has("json")) {
+      json line{{"problem", b.problem},         {"n", b.n},
+                {"steps", b.steps},             {"threads", b.threads},
+                {"wall_s", b.loop_s},           {"setup_s", b.setup_s},
+                {"particle_steps_per_s", b.particle_steps_per_s},
+                {"peak_rss_mb", b.peak_rss_mb}, {"bytes_per_particle", b.peak_rss_mb * 1048576.0 / b.n},
+                {"kinetic_energy_j", b.final_kinetic_j}, {"mean_z_m", b.mean_z_m},
+                {"n_contacts", b.n_contacts}};
+      std::printf("%s\n", line.dump().c_str());
+    } else {
+      std::printf("%s N=%zu steps=%lld threads=%d: loop %.3f s, %.3g particle-steps/s, peak RSS %.1f MiB, KE %.6e J\n",
+                  b.problem.c_str(), b.n, b.steps, b.threads, b.loop_s, b.particle_steps_per_s, b.peak_rss_mb,
+                  b.final_kinetic_j);
+    }
+    std::fflush(stdout);
+  }
+  return 0;
+}
+
+int main_dispatch(int argc, char** argv) {
+  if (argc < 2) {
+    cmd_help(argc, argv);
+    return 2;
+  }
+  const std::string name = argv[1];
+  if (name == "--help" || name == "-h") return cmd_help(argc, argv);
+  if (name == "--version") {
+    std::printf("conedem %s\n", CONEDEM_VERSION);
+    return 0;
+  }
+  for (const auto& c : commands()) {
+    if (name != c.name) continue;
+    try {
+      return c.fn(argc, argv);
+    } catch (const ConfigError& e) {
+      std::fprintf(stderr, "error: %s\n", e.what());
+      return 2;
+    } catch (const UsageError& e) {
+      std::fprintf(stderr, "error: %s\n(see 'conedem %s --help')\n", e.what(), c.name);
+      return 2;
+    } catch (const std::exception& e) {
+      std::fprintf(stderr, "error: %s\n", e.what());
+      return 1;
+    }
+  }
+  std::fprintf(stderr, "error: unknown command '%s'\n\n", name.c_str());
+  cmd_help(argc, argv);
+  return 2;
+}
+
+}  // namespace conedem::cli

@@ -1,0 +1,8 @@
+#pragma once
+// CLI subcommands. Each returns the process exit code: 0 success, 1 run failure, 2 bad input.
+namespace conedem::cli {
+int cmd_defaults(int argc, char** argv);
+int cmd_settle(int argc, char** argv);
+int cmd_bench(int argc, char** argv);
+int main_dispatch(int argc, char** argv);
+}  // namespace conedem::cli

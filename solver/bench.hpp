@@ -1,0 +1,31 @@
+#pragma once
+// The reference problems of the peer benchmark (../shared/bench): the same FCC lattice, the
+// same contact parameters, so ConeDEM's throughput compares with LAMMPS and LIGGGHTS.
+#include <string>
+
+#include "solver/world.hpp"
+
+namespace conedem {
+
+struct BenchResult {
+  std::string problem;
+  size_t n = 0;
+  long long steps = 0;
+  int threads = 1;
+  double loop_s = 0.0;  // stepping loop only
+  double particle_steps_per_s = 0.0;
+  double peak_rss_mb = 0.0;
+  double setup_s = 0.0;
+  double final_kinetic_j = 0.0;
+  double mean_z_m = 0.0;
+  size_t n_contacts = 0;
+};
+
+// "settle": a lattice with 50 nm gaps falling into a 0.12 m box; "dense": the same lattice
+// pre-compressed by its own weight, at rest.
+World make_bench_world(const std::string& problem, size_t n, int threads);
+BenchResult run_bench(const std::string& problem, size_t n, long long steps, int threads,
+                      const std::string& dump_path = "");
+double peak_rss_mb();
+
+}  // namespace conedem

@@ -1,0 +1,153 @@
+#pragma once
+// The scenario: every input of a run, in SI units, with its defaults. `conedem defaults`
+// prints it resolved; the CLI and the REST API take the same JSON with any key omitted.
+#include <string>
+#include <vector>
+
+#include "solver/schema.hpp"
+
+namespace conedem {
+
+struct ContainerConfig {
+  std::string shape = "box";  // "box" (square section) or "cylinder"
+  double side_m = 0.12;       // box side; default: the paper's best rectangular model
+  double diameter_m = 0.1354; // cylinder diameter (equal area to the 0.12 m box)
+  double height_m = 0.20;     // model height after trimming
+
+  double section_area_m2() const;
+  // Half-widths of the bounding box of the section (x and y).
+  double half_width_m() const { return shape == "box" ? 0.5 * side_m : 0.5 * diameter_m; }
+};
+
+struct ParticleConfig {
+  double radius_min_m = 2.5e-3;
+  double radius_max_m = 3.75e-3;
+  std::string radius_distribution = "uniform";  // "uniform" in radius
+  double density_kg_m3 = 2550.0;                // 1632 / (1 - 0.36): the paper's soil
+  double kn_n_m = 2.0e6;                        // ball normal stiffness (series: contact = kn/2)
+  double ks_n_m = 2.0e6;                        // ball shear stiffness (paper: ks = kn)
+  double friction = 0.5;                        // ball friction coefficient
+  long long count = 0;                          // 0: derived from the container volume
+};
+
+struct WallConfig {
+  double kn_n_m = 2.0e6;  // container wall stiffness (in series with the ball's)
+  double ks_n_m = 2.0e6;
+  double friction = 0.3;  // soil-container friction
+};
+
+struct ContactConfig {
+  // Viscous dashpots as fractions of critical damping (PFC dp_nratio / dp_sratio).
+  double damping_normal_ratio = 0.0;
+  double damping_shear_ratio = 0.0;
+};
+
+struct SolverConfig {
+  double gravity_m_s2 = 9.81;
+  double local_damping = 0.7;   // PFC local non-viscous damping alpha
+  std::string dt_mode = "auto"; // "auto" or "fixed"
+  double dt_s = 1e-6;           // used when dt_mode = "fixed"
+  double dt_safety = 0.8;       // auto: safety x min sqrt(m/sum k), sqrt(I/sum k_rot)
+  int dt_refresh_steps = 100;   // auto: re-estimate this often (and at every list rebuild)
+  double skin_ratio = 0.1;      // Verlet skin / mean particle diameter
+};
+
+struct SettleConfig {
+  double ratio_target = 2e-3;       // stop when the mean unbalanced-force ratio is below this
+  long long max_steps = 2000000;
+  int check_every_steps = 500;
+  double deposit_friction = 0.0;    // ball friction while depositing (densifies: see docs)
+  double fill_factor = 1.12;        // particles generated / particles expected below the height
+  double expected_porosity = 0.38;  // used only to estimate how many particles to generate
+  double lattice_gap_ratio = 0.05;  // generation lattice spacing = 2 r_max (1 + gap)
+};
+
+struct OutputConfig {
+  bool vtu = true;        // write a VTU series with a .pvd index
+  int vtu_frames = 10;    // frames per run phase
+  int csv_every_steps = 1000;
+};
+
+struct Scenario {
+  long long seed = 1;
+  int threads = 1;
+  ContainerConfig container;
+  ParticleConfig particles;
+  WallConfig walls;
+  ContactConfig contact;
+  SolverConfig solver;
+  SettleConfig settle;
+  OutputConfig output;
+  json extra = json::object();  // sections owned by later modules, passed through verbatim
+
+  double mean_radius_m() const { return 0.5 * (particles.radius_min_m + particles.radius_max_m); }
+  // Mean particle volume for the radius distribution (uniform in r: E[r^3]).
+  double mean_particle_volume_m3() const;
+  // Particles expected below the model height at the expected porosity.
+  double expected_particle_count() const;
+};
+
+template <class V>
+void describe(V& v, Scenario& s) {
+  v.field("seed", s.seed, in_range(0, 9.0e15));
+  v.field("threads", s.threads, in_range(1, 256));
+  v.section("container", [&](auto& c) {
+    c.field("shape", s.container.shape, one_of({"box", "cylinder"}));
+    c.field("side_m", s.container.side_m, positive());
+    c.field("diameter_m", s.container.diameter_m, positive());
+    c.field("height_m", s.container.height_m, positive());
+  });
+  v.section("particles", [&](auto& p) {
+    p.field("radius_min_m", s.particles.radius_min_m, positive());
+    p.field("radius_max_m", s.particles.radius_max_m, positive());
+    p.field("radius_distribution", s.particles.radius_distribution, one_of({"uniform"}));
+    p.field("density_kg_m3", s.particles.density_kg_m3, positive());
+    p.field("kn_n_m", s.particles.kn_n_m, positive());
+    p.field("ks_n_m", s.particles.ks_n_m, non_negative());
+    p.field("friction", s.particles.friction, non_negative());
+    p.field("count", s.particles.count, in_range(0, 5e7));
+    p.require(s.particles.radius_max_m >= s.particles.radius_min_m, "radius_max_m",
+              "must be >= particles.radius_min_m");
+  });
+  v.section("walls", [&](auto& w) {
+    w.field("kn_n_m", s.walls.kn_n_m, positive());
+    w.field("ks_n_m", s.walls.ks_n_m, non_negative());
+    w.field("friction", s.walls.friction, non_negative());
+  });
+  v.section("contact", [&](auto& c) {
+    c.field("damping_normal_ratio", s.contact.damping_normal_ratio, in_range(0, 1));
+    c.field("damping_shear_ratio", s.contact.damping_shear_ratio, in_range(0, 1));
+  });
+  v.section("solver", [&](auto& c) {
+    c.field("gravity_m_s2", s.solver.gravity_m_s2, any_value());
+    c.field("local_damping", s.solver.local_damping, Bounds{0.0, 1.0, false, true, {}});
+    c.field("dt_mode", s.solver.dt_mode, one_of({"auto", "fixed"}));
+    c.field("dt_s", s.solver.dt_s, positive());
+    c.field("dt_safety", s.solver.dt_safety, Bounds{0.0, 1.0, true, false, {}});
+    c.field("dt_refresh_steps", s.solver.dt_refresh_steps, in_range(1, 1e9));
+    c.field("skin_ratio", s.solver.skin_ratio, Bounds{0.0, 2.0, true, false, {}});
+  });
+  v.section("settle", [&](auto& c) {
+    c.field("ratio_target", s.settle.ratio_target, open_range(0, 1));
+    c.field("max_steps", s.settle.max_steps, in_range(1, 1e12));
+    c.field("check_every_steps", s.settle.check_every_steps, in_range(1, 1e9));
+    c.field("deposit_friction", s.settle.deposit_friction, non_negative());
+    c.field("fill_factor", s.settle.fill_factor, in_range(1.0, 3.0));
+    c.field("expected_porosity", s.settle.expected_porosity, open_range(0.2, 0.8));
+    c.field("lattice_gap_ratio", s.settle.lattice_gap_ratio, in_range(0.0, 1.0));
+  });
+  v.section("output", [&](auto& c) {
+    c.field("vtu", s.output.vtu);
+    c.field("vtu_frames", s.output.vtu_frames, in_range(1, 100000));
+    c.field("csv_every_steps", s.output.csv_every_steps, in_range(1, 1e9));
+  });
+}
+
+// Parse and validate (throws ConfigError naming the key). Sections named in `extra_sections`
+// are kept verbatim in Scenario::extra for the modules that own them.
+Scenario scenario_from_json(const json& j, const std::vector<std::string>& extra_sections = {});
+json scenario_to_json(const Scenario& s);
+// Checks that need several fields (container versus particle size, ...).
+void validate_scenario(const Scenario& s);
+
+}  // namespace conedem
