@@ -121,6 +121,7 @@ World prepare_sample(const Scenario& s, SampleInfo& info, const ProgressFn& prog
   // Deposition with the (usually reduced) deposition friction: frictionless spheres pack
   // densely, which is how the sample approaches the paper's porosity.
   w.materials[kSoilMaterial].friction = s.settle.deposit_friction;
+  w.params.local_damping = s.settle.deposit_damping;
   w.invalidate();
   const long long budget = s.settle.max_steps;
   auto report = [&](const char* stage, double base, const SettleReport& r) {
@@ -141,6 +142,7 @@ World prepare_sample(const Scenario& s, SampleInfo& info, const ProgressFn& prog
   for (size_t i = 0; i < w.p.size(); ++i) remove[i] = w.p.pos[i].z() > s.container.height_m;
   w.remove_particles(remove);
   w.materials[kSoilMaterial].friction = s.particles.friction;
+  w.params.local_damping = s.solver.local_damping;
   w.invalidate();
   const SettleReport fin =
       settle(w, s.settle, std::max<long long>(budget - dep.steps, s.settle.check_every_steps),

@@ -56,7 +56,8 @@ struct SettleConfig {
   double ratio_target = 2e-3;       // stop when the mean unbalanced-force ratio is below this
   long long max_steps = 2000000;
   int check_every_steps = 500;
-  double deposit_friction = 0.0;    // ball friction while depositing (densifies: see docs)
+  double deposit_friction = 0.1;    // ball friction while depositing (lower packs denser: see docs)
+  double deposit_damping = 0.1;     // local damping while depositing (0.7 slows the fall to 0.3 g)
   double fill_factor = 1.12;        // particles generated / particles expected below the height
   double expected_porosity = 0.38;  // used only to estimate how many particles to generate
   double lattice_gap_ratio = 0.05;  // generation lattice spacing = 2 r_max (1 + gap)
@@ -132,6 +133,7 @@ void describe(V& v, Scenario& s) {
     c.field("max_steps", s.settle.max_steps, in_range(1, 1e12));
     c.field("check_every_steps", s.settle.check_every_steps, in_range(1, 1e9));
     c.field("deposit_friction", s.settle.deposit_friction, non_negative());
+    c.field("deposit_damping", s.settle.deposit_damping, Bounds{0.0, 1.0, false, true, {}});
     c.field("fill_factor", s.settle.fill_factor, in_range(1.0, 3.0));
     c.field("expected_porosity", s.settle.expected_porosity, open_range(0.2, 0.8));
     c.field("lattice_gap_ratio", s.settle.lattice_gap_ratio, in_range(0.0, 1.0));
