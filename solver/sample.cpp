@@ -78,7 +78,8 @@ SettleReport settle(World& w, const SettleConfig& cfg, long long max_steps,
     rep.steps += chunk;
     rep.final_ratio = w.unbalanced_force_ratio();
     if (on_check) on_check(rep);
-    if (rep.final_ratio < cfg.ratio_target) {
+    // Both: the mean ratio small, and no particle still in free fall.
+    if (rep.final_ratio < cfg.ratio_target && w.max_unbalanced_over_weight() < 0.5) {
       rep.converged = true;
       break;
     }

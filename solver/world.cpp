@@ -437,6 +437,17 @@ double World::unbalanced_force_ratio() const {
   return (sum_unbalanced / n_dyn) / (sum_contact / n_c);
 }
 
+double World::max_unbalanced_over_weight() const {
+  const double g = params.gravity.norm();
+  if (g == 0.0) return 0.0;
+  double worst = 0.0;
+  for (size_t i = 0; i < p.size(); ++i) {
+    if (motion[i] != kDynamic) continue;
+    worst = std::max(worst, (p.force[i] + p.mass[i] * params.gravity).norm() / (p.mass[i] * g));
+  }
+  return worst;
+}
+
 PackingStats World::packing_stats() const {
   PackingStats s;
   s.n_particles = p.size();

@@ -113,6 +113,9 @@ class World {
   Energy energy() const;
   // Mean unbalanced force over the dynamic particles / mean contact force (PFC's "mean ratio").
   double unbalanced_force_ratio() const;
+  // Largest |F + m g| / (m |g|) over the dynamic particles: 1 for a particle in free fall, near 0
+  // when every particle rests on something. The mean ratio alone is fooled by impact forces.
+  double max_unbalanced_over_weight() const;
   PackingStats packing_stats() const;
   // Remove particles by flag, keeping contact history of the survivors.
   void remove_particles(const std::vector<uint8_t>& flag);
