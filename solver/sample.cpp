@@ -161,4 +161,31 @@ World prepare_sample(const Scenario& s, SampleInfo& info, const ProgressFn& prog
   return w;
 }
 
+BondLayerProps bond_props(const Scenario& s, const LayerConfig& l) {
+  BondLayerProps b;
+  b.kn_pa_m = l.bond_kn_pa_m;
+  b.ks_pa_m = l.bond_ks_pa_m;
+  b.tensile_strength_pa = l.bond_tensile_strength_pa;
+  b.shear_strength_pa = l.bond_shear_strength_pa;
+  b.tan_friction = std::tan(l.bond_friction_angle_deg * M_PI / 180.0);
+  (void)s;
+  return b;
+}
+
+size_t install_layered_bonds(World& w, const Scenario& s, double surface_m) {
+  w.bonds.clear();
+  for (const auto& l : s.layers) w.bonds.props.push_back(bond_props(s, l));
+  w.bonds.moment_factor = s.bonds.moment_factor;
+  w.bonds.mohr_coulomb = s.bonds.strength_model == "mohr_coulomb";
+  for (size_t i = 0; i < w.p.size(); ++i)
+    w.p.layer[i] = static_cast<uint8_t>(layer_index(s.layers, surface_m - w.p.pos[i].z()));
+  if (!s.bonds.enabled) return 0;
+  const double gap = s.bonds.install_gap_ratio * s.mean_radius_m();
+  const size_t n = w.install_bonds(gap, s.bonds.radius_multiplier, [&](const Vec3& mid) {
+    return static_cast<uint8_t>(layer_index(s.layers, surface_m - mid.z()));
+  });
+  w.invalidate();
+  return n;
+}
+
 }  // namespace conedem

@@ -51,4 +51,9 @@ struct SampleInfo {
 World prepare_sample(const Scenario& s, SampleInfo& info, const ProgressFn& progress = {},
                      const std::function<void(const World&)>& frame = {});
 
+// Install parallel bonds in a settled sample with the properties of the scenario's layers;
+// depths are measured down from `surface_m`. Also stores each particle's layer index.
+size_t install_layered_bonds(World& w, const Scenario& s, double surface_m);
+BondLayerProps bond_props(const Scenario& s, const LayerConfig& layer);
+
 }  // namespace conedem

@@ -58,6 +58,17 @@ void validate_scenario(const Scenario& s) {
   if (s.container.height_m < min_width)
     throw ConfigError("container.height_m", "must be at least 4 particle diameters (" + std::to_string(min_width) + " m)");
   if (s.solver.dt_mode == "fixed" && !(s.solver.dt_s > 0.0)) throw ConfigError("solver.dt_s", "must be > 0");
+  if (s.layers.empty()) throw ConfigError("layers", "needs at least one layer");
+  if (s.layers.size() > 200) throw ConfigError("layers", "at most 200 layers");
+  for (size_t k = 1; k < s.layers.size(); ++k)
+    if (!(s.layers[k].bottom_depth_m > s.layers[k - 1].bottom_depth_m))
+      throw ConfigError("layers[" + std::to_string(k) + "].bottom_depth_m", "must be deeper than the layer above");
+}
+
+size_t layer_index(const std::vector<LayerConfig>& layers, double depth_m) {
+  for (size_t k = 0; k < layers.size(); ++k)
+    if (depth_m < layers[k].bottom_depth_m) return k;
+  return layers.size() - 1;  // below the deepest bottom: the deepest layer continues
 }
 
 }  // namespace conedem

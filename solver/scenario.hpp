@@ -63,6 +63,35 @@ struct SettleConfig {
   double lattice_gap_ratio = 0.05;  // generation lattice spacing = 2 r_max (1 + gap)
 };
 
+// A depth interval of the sample with its own properties. Depths are measured down from the
+// sample surface; a layer spans from the previous layer's bottom (or the surface) to its own.
+struct LayerConfig {
+  double bottom_depth_m = 10.0;
+  double bond_kn_pa_m = 4e10;           // bond normal stiffness per unit area
+  double bond_ks_pa_m = 4e10;           // bond shear stiffness per unit area
+  double bond_tensile_strength_pa = 6.4e5;
+  double bond_shear_strength_pa = 6.4e5;  // cohesion when bonds.strength_model = "mohr_coulomb"
+  double bond_friction_angle_deg = 0.0;   // used by "mohr_coulomb"
+};
+
+struct BondConfig {
+  bool enabled = true;
+  double radius_multiplier = 1.0;   // lambda: Rb = lambda min(R1, R2)
+  double moment_factor = 1.0;       // beta in the peripheral stresses
+  double install_gap_ratio = 0.05;  // bond pairs whose gap < ratio x mean radius
+  std::string strength_model = "constant";  // "constant" or "mohr_coulomb"
+};
+
+inline std::vector<LayerConfig> paper_layers() {
+  LayerConfig top;
+  top.bottom_depth_m = 0.08;
+  top.bond_tensile_strength_pa = top.bond_shear_strength_pa = 4.27e5;
+  LayerConfig bottom;
+  bottom.bottom_depth_m = 10.0;
+  bottom.bond_tensile_strength_pa = bottom.bond_shear_strength_pa = 6.4e5;
+  return {top, bottom};
+}
+
 struct OutputConfig {
   bool vtu = true;        // write a VTU series with a .pvd index
   int vtu_frames = 10;    // frames per run phase
@@ -79,6 +108,8 @@ struct Scenario {
   SolverConfig solver;
   SettleConfig settle;
   OutputConfig output;
+  BondConfig bonds;
+  std::vector<LayerConfig> layers = paper_layers();
   json extra = json::object();  // sections owned by later modules, passed through verbatim
 
   double mean_radius_m() const { return 0.5 * (particles.radius_min_m + particles.radius_max_m); }
@@ -138,6 +169,21 @@ void describe(V& v, Scenario& s) {
     c.field("expected_porosity", s.settle.expected_porosity, open_range(0.2, 0.8));
     c.field("lattice_gap_ratio", s.settle.lattice_gap_ratio, in_range(0.0, 1.0));
   });
+  v.section("bonds", [&](auto& c) {
+    c.field("enabled", s.bonds.enabled);
+    c.field("radius_multiplier", s.bonds.radius_multiplier, Bounds{0.0, 2.0, true, false, {}});
+    c.field("moment_factor", s.bonds.moment_factor, in_range(0.0, 1.0));
+    c.field("install_gap_ratio", s.bonds.install_gap_ratio, in_range(0.0, 1.0));
+    c.field("strength_model", s.bonds.strength_model, one_of({"constant", "mohr_coulomb"}));
+  });
+  v.list("layers", s.layers, [](auto& c, LayerConfig& l) {
+    c.field("bottom_depth_m", l.bottom_depth_m, positive());
+    c.field("bond_kn_pa_m", l.bond_kn_pa_m, positive());
+    c.field("bond_ks_pa_m", l.bond_ks_pa_m, positive());
+    c.field("bond_tensile_strength_pa", l.bond_tensile_strength_pa, positive());
+    c.field("bond_shear_strength_pa", l.bond_shear_strength_pa, positive());
+    c.field("bond_friction_angle_deg", l.bond_friction_angle_deg, Bounds{0.0, 90.0, false, true, {}});
+  });
   v.section("output", [&](auto& c) {
     c.field("vtu", s.output.vtu);
     c.field("vtu_frames", s.output.vtu_frames, in_range(1, 100000));
@@ -149,6 +195,8 @@ void describe(V& v, Scenario& s) {
 // are kept verbatim in Scenario::extra for the modules that own them.
 Scenario scenario_from_json(const json& j, const std::vector<std::string>& extra_sections = {});
 json scenario_to_json(const Scenario& s);
+// Index of the layer holding a depth below the surface (the deepest layer continues down).
+size_t layer_index(const std::vector<LayerConfig>& layers, double depth_m);
 // Checks that need several fields (container versus particle size, ...).
 void validate_scenario(const Scenario& s);
 

@@ -265,6 +265,9 @@ void World::compute_forces() {
     particle_forces<false>();
     wall_forces<false>();
   }
+  if (bonds.size()) bond_forces();
+  if (!external_force.empty())
+    for (size_t i = 0; i < p.size() && i < external_force.size(); ++i) p.force[i] += external_force[i];
 }
 
 void World::integrate() {
@@ -319,6 +322,18 @@ double World::estimate_dt() const {
     const PairProps& pp = props(p.material[i], w.material);
     kt[i] += std::max(pp.kn, pp.ks);
     kr[i] += pp.ks * p.radius[i] * p.radius[i];
+  }
+  for (size_t k = 0; k < bonds.size(); ++k) {
+    if (bonds.state[k] != kBondIntact) continue;
+    const int32_t i = bonds.i[k], j = bonds.j[k];
+    const BondLayerProps& pr = bonds.props[bonds.layer[k]];
+    const double rb = bonds.radius[k];
+    const double k_t = std::max(pr.kn_pa_m, pr.ks_pa_m) * bond_area(rb);
+    const double k_r = std::max(pr.kn_pa_m * bond_inertia(rb), pr.ks_pa_m * bond_polar(rb));
+    kt[i] += k_t;
+    kt[j] += k_t;
+    kr[i] += k_r + pr.ks_pa_m * bond_area(rb) * p.radius[i] * p.radius[i];
+    kr[j] += k_r + pr.ks_pa_m * bond_area(rb) * p.radius[j] * p.radius[j];
   }
   double dt2_min = 1e300;
   for (size_t i = 0; i < n; ++i) {
@@ -476,6 +491,22 @@ PackingStats World::packing_stats() const {
   return s;
 }
 
+size_t World::install_bonds(double gap_m, double radius_multiplier,
+                            const std::function<uint8_t(const Vec3&)>& layer_of) {
+  std::vector<int32_t> ci, cj;
+  grid_.build_pairs(p.pos, p.radius, std::max(gap_m, 0.0), ci, cj, params.threads);
+  size_t added = 0;
+  for (size_t k = 0; k < ci.size(); ++k) {
+    const int32_t i = ci[k], j = cj[k];
+    const double gap = (p.pos[j] - p.pos[i]).norm() - p.radius[i] - p.radius[j];
+    if (gap >= gap_m) continue;
+    const Vec3 mid = 0.5 * (p.pos[i] + p.pos[j]);
+    bonds.add(i, j, layer_of(mid), radius_multiplier * std::min(p.radius[i], p.radius[j]));
+    ++added;
+  }
+  return added;
+}
+
 double World::total_mass() const {
   double m = 0.0;
   for (double x : p.mass) m += x;
@@ -506,6 +537,28 @@ void World::remove_particles(const std::vector<uint8_t>& flag) {
     wc.shear.push_back(wall_contacts.shear[k]);
   }
   wall_contacts = std::move(wc);
+  BondList nb;
+  nb.props = bonds.props;
+  nb.moment_factor = bonds.moment_factor;
+  nb.mohr_coulomb = bonds.mohr_coulomb;
+  for (size_t k = 0; k < bonds.size(); ++k) {
+    const int a = map[bonds.i[k]], b = map[bonds.j[k]];
+    if (a < 0 || b < 0) continue;
+    nb.add(a, b, bonds.layer[k], bonds.radius[k]);
+    const size_t q = nb.size() - 1;
+    nb.state[q] = bonds.state[k];
+    nb.fn[q] = bonds.fn[k];
+    nb.fs[q] = bonds.fs[k];
+    nb.mt[q] = bonds.mt[k];
+    nb.mb[q] = bonds.mb[k];
+  }
+  bonds = std::move(nb);
+  if (!external_force.empty()) {
+    std::vector<Vec3> ef;
+    for (size_t i = 0; i < map.size() && i < external_force.size(); ++i)
+      if (map[i] >= 0) ef.push_back(external_force[i]);
+    external_force.swap(ef);
+  }
   need_rebuild_ = true;
 }
 
@@ -541,6 +594,22 @@ void World::sort_spatially() {
     contacts.j[k] = static_cast<int32_t>(items[k].key & 0xffffffffu);
     contacts.shear[k] = items[k].shear;
   }
+  for (size_t k = 0; k < bonds.size(); ++k) {
+    int a = inverse[bonds.i[k]], b = inverse[bonds.j[k]];
+    if (a > b) {
+      std::swap(a, b);
+      bonds.fs[k] = -bonds.fs[k];  // forces and moments are stored as acting on the second particle
+      bonds.mb[k] = -bonds.mb[k];
+      // the twist about the (reversed) normal keeps its sign: -(-m) along -n
+    }
+    bonds.i[k] = a;
+    bonds.j[k] = b;
+  }
+  if (!external_force.empty()) {
+    std::vector<Vec3> ef(order.size());
+    for (size_t k = 0; k < order.size(); ++k) ef[k] = external_force[order[k]];
+    external_force.swap(ef);
+  }
   std::vector<Item> witems;
   for (size_t k = 0; k < wall_contacts.size(); ++k)
     witems.push_back({pair_key(wall_contacts.wall[k], inverse[wall_contacts.particle[k]]), wall_contacts.shear[k]});
@@ -557,7 +626,7 @@ void World::sort_spatially() {
 
 namespace {
 
-constexpr char kMagic[8] = {'C', 'D', 'E', 'M', 'C', 'K', 'P', '1'};
+constexpr char kMagic[8] = {'C', 'D', 'E', 'M', 'C', 'K', 'P', '2'};
 
 struct Writer {
   std::ostream& out;
@@ -670,6 +739,19 @@ void World::save(std::ostream& out) const {
   w.vec(wall_contacts.wall);
   w.vec(wall_contacts.particle);
   w.vec(wall_contacts.shear);
+  w.vec(bonds.i);
+  w.vec(bonds.j);
+  w.vec(bonds.layer);
+  w.vec(bonds.state);
+  w.vec(bonds.radius);
+  w.vec(bonds.fn);
+  w.vec(bonds.fs);
+  w.vec(bonds.mt);
+  w.vec(bonds.mb);
+  w.vec(bonds.props);
+  w.pod(bonds.moment_factor);
+  w.pod(bonds.mohr_coulomb);
+  w.vec(external_force);
   w.vec(ref_pos_);
   w.vec(wall_ref_origin_);
   w.pod(max_disp2_);
@@ -720,6 +802,19 @@ void World::load(std::istream& in) {
   r.vec(wall_contacts.wall);
   r.vec(wall_contacts.particle);
   r.vec(wall_contacts.shear);
+  r.vec(bonds.i);
+  r.vec(bonds.j);
+  r.vec(bonds.layer);
+  r.vec(bonds.state);
+  r.vec(bonds.radius);
+  r.vec(bonds.fn);
+  r.vec(bonds.fs);
+  r.vec(bonds.mt);
+  r.vec(bonds.mb);
+  r.vec(bonds.props);
+  r.pod(bonds.moment_factor);
+  r.pod(bonds.mohr_coulomb);
+  r.vec(external_force);
   r.vec(ref_pos_);
   r.vec(wall_ref_origin_);
   r.pod(max_disp2_);
@@ -758,6 +853,9 @@ uint64_t World::state_hash() const {
   mix(p.angvel.data(), p.angvel.size() * sizeof(Vec3));
   mix(contacts.shear.data(), contacts.shear.size() * sizeof(Vec3));
   mix(wall_contacts.shear.data(), wall_contacts.shear.size() * sizeof(Vec3));
+  mix(bonds.fn.data(), bonds.fn.size() * sizeof(double));
+  mix(bonds.fs.data(), bonds.fs.size() * sizeof(Vec3));
+  mix(bonds.state.data(), bonds.state.size());
   mix(&step_index, sizeof step_index);
   mix(&time_s, sizeof time_s);
   return h;

@@ -10,6 +10,7 @@
 #include <string>
 #include <vector>
 
+#include "solver/bonds.hpp"
 #include "solver/neighbor.hpp"
 #include "solver/particles.hpp"
 #include "solver/types.hpp"
@@ -88,6 +89,9 @@ class World {
   std::vector<Wall> walls;
   ContactList contacts;
   WallContactList wall_contacts;
+  BondList bonds;
+  // Optional applied force per particle (N), added every step; empty when unused.
+  std::vector<Vec3> external_force;
   WorldParams params;
 
   double time_s = 0.0;
@@ -121,8 +125,10 @@ class World {
   void remove_particles(const std::vector<uint8_t>& flag);
   // Reorder particles spatially (cell order) for locality; remaps contact history.
   void sort_spatially();
-  // Contact force of the current configuration for pair k (recomputed from stored state).
   double total_mass() const;
+  // Install parallel bonds between all pairs whose surface gap is below `gap_m`. `layer_of`
+  // maps the bond's midpoint to its layer index in bonds.props. Returns the number installed.
+  size_t install_bonds(double gap_m, double radius_multiplier, const std::function<uint8_t(const Vec3&)>& layer_of);
 
   uint64_t state_hash() const;
   void save(std::ostream& out) const;
@@ -139,6 +145,7 @@ class World {
   template <bool kDashpot>
   void wall_forces();
   void compute_forces();
+  void bond_forces();
   void integrate();
   void rebuild_wall_candidates();
   void refresh_props();

@@ -1,0 +1,102 @@
+#include "solver/bonds.hpp"
+
+#include <cmath>
+
+#include "solver/world.hpp"
+
+namespace conedem {
+
+void BondList::add(int32_t a, int32_t b, uint8_t layer_index, double bond_radius) {
+  if (a > b) std::swap(a, b);
+  i.push_back(a);
+  j.push_back(b);
+  layer.push_back(layer_index);
+  state.push_back(kBondIntact);
+  radius.push_back(bond_radius);
+  fn.push_back(0.0);
+  fs.push_back(Vec3::Zero());
+  mt.push_back(0.0);
+  mb.push_back(Vec3::Zero());
+}
+
+BondCounts BondList::counts() const {
+  BondCounts c;
+  for (uint8_t s : state) {
+    if (s == kBondIntact) ++c.intact;
+    else if (s == kBondBrokenTension) ++c.broken_tension;
+    else ++c.broken_shear;
+  }
+  return c;
+}
+
+void BondList::clear() { *this = BondList{}; }
+
+namespace {
+
+// Keep a vector quantity of the bond plane in the current plane (same rule as the contact shear
+// force: turn with the mean spin about the normal, project, keep the magnitude).
+inline void rotate_in_plane(Vec3& v, const Vec3& n, double twist_angle) {
+  const double mag2 = v.squaredNorm();
+  if (mag2 == 0.0) return;
+  v += twist_angle * n.cross(v);
+  v -= v.dot(n) * n;
+  const double new2 = v.squaredNorm();
+  if (new2 > 0.0) v *= std::sqrt(mag2 / new2);
+}
+
+}  // namespace
+
+void World::bond_forces() {
+  BondList& b = bonds;
+  const double dt = dt_s;
+  const double beta = b.moment_factor;
+  for (size_t k = 0; k < b.size(); ++k) {
+    if (b.state[k] != kBondIntact) continue;
+    const int32_t i = b.i[k], j = b.j[k];
+    const Vec3 d = p.pos[j] - p.pos[i];
+    const double dist = d.norm();
+    const Vec3 n = d / dist;
+    const double gap = dist - p.radius[i] - p.radius[j];  // negative when overlapping
+    // The bond acts at the middle of the gap (or overlap) between the two surfaces.
+    const Vec3 arm_i = n * (p.radius[i] + 0.5 * gap);
+    const Vec3 arm_j = -n * (p.radius[j] + 0.5 * gap);
+    const Vec3 vrel = (p.vel[j] + p.angvel[j].cross(arm_j)) - (p.vel[i] + p.angvel[i].cross(arm_i));
+    const double vn = vrel.dot(n);
+    const Vec3 vt = vrel - vn * n;
+    const Vec3 wrel = p.angvel[j] - p.angvel[i];
+    const double w_twist = wrel.dot(n);
+    const Vec3 w_bend = wrel - w_twist * n;
+    const BondLayerProps& pr = b.props[b.layer[k]];
+    const double rb = b.radius[k];
+    const double area = bond_area(rb), inertia = bond_inertia(rb), polar = bond_polar(rb);
+    const double spin = 0.5 * (p.angvel[i] + p.angvel[j]).dot(n) * dt;
+
+    b.fn[k] += pr.kn_pa_m * area * vn * dt;  // separating -> tension
+    rotate_in_plane(b.fs[k], n, spin);
+    b.fs[k] -= pr.ks_pa_m * area * dt * vt;
+    b.mt[k] -= pr.ks_pa_m * polar * w_twist * dt;
+    rotate_in_plane(b.mb[k], n, spin);
+    b.mb[k] -= pr.kn_pa_m * inertia * dt * w_bend;
+
+    const double sigma = b.fn[k] / area + beta * b.mb[k].norm() * rb / inertia;
+    const double tau = b.fs[k].norm() / area + beta * std::abs(b.mt[k]) * rb / polar;
+    double tau_c = pr.shear_strength_pa;
+    if (b.mohr_coulomb) tau_c = std::max(0.0, pr.shear_strength_pa - (b.fn[k] / area) * pr.tan_friction);
+    if (sigma >= pr.tensile_strength_pa || tau >= tau_c) {
+      b.state[k] = sigma >= pr.tensile_strength_pa ? kBondBrokenTension : kBondBrokenShear;
+      b.fn[k] = 0.0;
+      b.fs[k].setZero();
+      b.mt[k] = 0.0;
+      b.mb[k].setZero();
+      continue;
+    }
+    const Vec3 f = -b.fn[k] * n + b.fs[k];  // on j
+    const Vec3 m = b.mt[k] * n + b.mb[k];   // on j
+    p.force[j] += f;
+    p.force[i] -= f;
+    p.torque[j] += arm_j.cross(f) + m;
+    p.torque[i] -= arm_i.cross(f) + m;
+  }
+}
+
+}  // namespace conedem

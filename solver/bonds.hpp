@@ -1,0 +1,50 @@
+#pragma once
+// Potyondy & Cundall (2004) parallel bonds: an elastic cemented disc of radius Rb = lambda
+// min(R1, R2) between two particles, acting in parallel with their linear contact. It carries
+// force and moment incrementally; it breaks for good when the peripheral tensile stress exceeds
+// its tensile strength or the peripheral shear stress its shear strength.
+#include <cstdint>
+#include <vector>
+
+#include "solver/types.hpp"
+
+namespace conedem {
+
+struct BondLayerProps {
+  double kn_pa_m = 4e10;       // normal stiffness per unit area (Pa/m)
+  double ks_pa_m = 4e10;       // shear stiffness per unit area (Pa/m)
+  double tensile_strength_pa = 4.27e5;
+  double shear_strength_pa = 4.27e5;  // cohesion when the strength is Mohr-Coulomb
+  double tan_friction = 0.0;          // tan(friction angle), Mohr-Coulomb shear strength
+};
+
+enum BondState : uint8_t { kBondIntact = 0, kBondBrokenTension = 1, kBondBrokenShear = 2 };
+
+struct BondCounts {
+  size_t intact = 0, broken_tension = 0, broken_shear = 0;
+};
+
+struct BondList {
+  std::vector<int32_t> i, j;
+  std::vector<uint8_t> layer;   // index into props
+  std::vector<uint8_t> state;   // BondState
+  std::vector<double> radius;   // bond radius Rb (m)
+  std::vector<double> fn;       // normal force (N), tension positive
+  std::vector<Vec3> fs;         // shear force on j (N), in the bond plane
+  std::vector<double> mt;       // twisting moment on j about the normal (N m)
+  std::vector<Vec3> mb;         // bending moment on j (N m), in the bond plane
+  std::vector<BondLayerProps> props;
+  double moment_factor = 1.0;   // beta: weight of the moments in the peripheral stresses
+  bool mohr_coulomb = false;    // shear strength = c - sigma tan(phi) instead of constant
+
+  size_t size() const { return i.size(); }
+  void add(int32_t a, int32_t b, uint8_t layer_index, double bond_radius);
+  BondCounts counts() const;
+  void clear();
+};
+
+inline double bond_area(double rb) { return M_PI * rb * rb; }
+inline double bond_inertia(double rb) { return 0.25 * M_PI * rb * rb * rb * rb; }
+inline double bond_polar(double rb) { return 0.5 * M_PI * rb * rb * rb * rb; }
+
+}  // namespace conedem

@@ -1,0 +1,248 @@
+// Parallel bonds (Potyondy & Cundall 2004) against closed forms.
+#include <catch2/catch.hpp>
+#include <cmath>
+
+#include "solver/sample.hpp"
+#include "solver/world.hpp"
+
+using namespace conedem;
+
+namespace {
+
+constexpr double kPi = 3.14159265358979323846;
+constexpr double kR = 0.005;
+
+BondLayerProps props(double kn, double ks, double sigma_c, double tau_c) {
+  BondLayerProps b;
+  b.kn_pa_m = kn;
+  b.ks_pa_m = ks;
+  b.tensile_strength_pa = sigma_c;
+  b.shear_strength_pa = tau_c;
+  return b;
+}
+
+// Two kinematic spheres just touching (zero gap, so the linear contact carries nothing) joined by
+// one bond. The tests then prescribe their motion and read the bond's force and moments.
+World bonded_pair(const BondLayerProps& bp, double dt = 1e-6) {
+  World w;
+  w.params.gravity = Vec3::Zero();
+  w.params.local_damping = 0.0;
+  w.params.dt_auto = false;
+  w.params.dt_fixed_s = dt;
+  w.params.skin_m = 1e-4;
+  w.add_material({"ball", 2e6, 2e6, 0.5, 0.0});
+  w.add_particle(Vec3(0, 0, 0), kR, 2650, 0);
+  w.add_particle(Vec3(2 * kR, 0, 0), kR, 2650, 0);
+  w.motion[0] = w.motion[1] = kKinematic;
+  w.bonds.props.push_back(bp);
+  w.bonds.add(0, 1, 0, kR);
+  return w;
+}
+
+// Run until the bond breaks (or max steps); returns the number of steps taken.
+long long run_until_broken(World& w, long long max_steps) {
+  for (long long s = 0; s < max_steps; ++s) {
+    w.step();
+    if (w.bonds.state[0] != kBondIntact) return s + 1;
+  }
+  return -1;
+}
+
+const double kArea = kPi * kR * kR, kInertia = kPi * std::pow(kR, 4) / 4, kPolar = kPi * std::pow(kR, 4) / 2;
+
+}  // namespace
+
+TEST_CASE("bonded pair in pure tension: slope kn A, breaks at sigma_c A", "[bonds][analytic]") {
+  // Reference: Potyondy & Cundall (2004) eqs. for the normal force, F = kn A u_n; tensile
+  // failure when F / A exceeds sigma_c (no moment in pure tension).
+  const double kn = 4e10, sigma_c = 4.27e5, v = 1e-3, dt = 1e-7;
+  World w = bonded_pair(props(kn, kn, sigma_c, 1e12), dt);
+  w.p.vel[1] = Vec3(v, 0, 0);
+  w.run(100);
+  // Force-displacement slope.
+  const double u = (w.p.pos[1].x() - 2 * kR);
+  CHECK(w.bonds.fn[0] == Approx(kn * kArea * u).epsilon(1e-6));
+  CHECK(w.p.force[1].x() == Approx(-kn * kArea * u).epsilon(1e-6));  // pulls particle 1 back
+  const long long steps = run_until_broken(w, 10000000);
+  REQUIRE(steps > 0);
+  CHECK(w.bonds.state[0] == kBondBrokenTension);
+  // Load at failure: the last intact force step, within one increment (and 1 %).
+  const double u_fail = w.p.pos[1].x() - 2 * kR - v * dt;
+  CHECK(kn * kArea * u_fail == Approx(sigma_c * kArea).epsilon(1e-2));
+}
+
+TEST_CASE("pure shear breaks at tau_c A; pure twist at tau_c J / Rb; pure bending at sigma_c I / Rb", "[bonds][analytic]") {
+  // Reference: peripheral stresses of the bond disc, tau = |Fs| / A + beta |Mt| Rb / J and
+  // sigma = Fn / A + beta |Mb| Rb / I with beta = 1.
+  const double kn = 4e10, ks = 2e10, sigma_c = 5e5, tau_c = 3e5;
+  SECTION("shear") {
+    World w = bonded_pair(props(kn, ks, 1e12, tau_c), 1e-7);
+    const double v = 1e-3;
+    w.p.vel[1] = Vec3(0, v, 0);
+    REQUIRE(run_until_broken(w, 10000000) > 0);
+    CHECK(w.bonds.state[0] == kBondBrokenShear);
+    const double u_fail = w.p.pos[1].y() - v * 1e-7;
+    CHECK(ks * kArea * u_fail == Approx(tau_c * kArea).epsilon(1e-2));
+  }
+  SECTION("twist") {
+    World w = bonded_pair(props(kn, ks, 1e12, tau_c), 1e-7);
+    const double omega = 0.5;  // rad/s about the bond axis
+    w.p.angvel[1] = Vec3(omega, 0, 0);
+    const long long steps = run_until_broken(w, 10000000);
+    REQUIRE(steps > 0);
+    CHECK(w.bonds.state[0] == kBondBrokenShear);
+    const double theta_fail = omega * 1e-7 * (steps - 1);
+    CHECK(ks * kPolar * theta_fail == Approx(tau_c * kPolar / kR).epsilon(1e-2));
+  }
+  SECTION("bending") {
+    World w = bonded_pair(props(kn, ks, sigma_c, 1e12), 1e-7);
+    // Opposite spins about z: the contact point stays put, so no shear, only bending.
+    const double omega = 0.5;
+    w.p.angvel[0] = Vec3(0, 0, -0.5 * omega);
+    w.p.angvel[1] = Vec3(0, 0, 0.5 * omega);
+    const long long steps = run_until_broken(w, 10000000);
+    REQUIRE(steps > 0);
+    CHECK(w.bonds.state[0] == kBondBrokenTension);
+    const double theta_fail = omega * 1e-7 * (steps - 1);
+    CHECK(kn * kInertia * theta_fail == Approx(sigma_c * kInertia / kR).epsilon(1e-2));
+    CHECK(w.bonds.fs[0].norm() == 0.0);
+  }
+}
+
+TEST_CASE("bonded chain under a tip load: springs in series, breaks at the weakest bond", "[bonds][analytic]") {
+  // Own derivation: bonds k = 1..N-1 in series carry the same axial force F, each stretching
+  // F / (kn A_k), so the tip moves u = F sum_k 1 / (kn A_k). The first bond to fail is the one with
+  // the smallest area, at F = sigma_c A_min.
+  const double kn = 4e10, sigma_c = 4e5;
+  World w;
+  w.params.gravity = Vec3::Zero();
+  w.params.local_damping = 0.7;  // quasi-static loading
+  w.params.dt_auto = true;
+  w.params.dt_safety = 0.5;
+  w.params.skin_m = 1e-4;
+  w.add_material({"ball", 2e6, 2e6, 0.5, 0.0});
+  const std::vector<double> radii = {0.005, 0.004, 0.006, 0.0045, 0.005};
+  double x = 0.0;
+  for (size_t k = 0; k < radii.size(); ++k) {
+    if (k) x += radii[k - 1] + radii[k];
+    w.add_particle(Vec3(x, 0, 0), radii[k], 2650, 0);
+  }
+  w.motion[0] = kKinematic;  // clamped end
+  w.bonds.props.push_back(props(kn, kn, sigma_c, 1e12));
+  double compliance = 0.0, area_min = 1e9;
+  for (size_t k = 0; k + 1 < radii.size(); ++k) {
+    const double rb = std::min(radii[k], radii[k + 1]);
+    w.bonds.add(static_cast<int32_t>(k), static_cast<int32_t>(k + 1), 0, rb);
+    compliance += 1.0 / (kn * kPi * rb * rb);
+    area_min = std::min(area_min, kPi * rb * rb);
+  }
+  const size_t tip = radii.size() - 1;
+  const double x_tip0 = w.p.pos[tip].x();
+  w.external_force.assign(radii.size(), Vec3::Zero());
+  const double f_test = 0.5 * sigma_c * area_min;
+  w.external_force[tip] = Vec3(f_test, 0, 0);
+  w.run(200000);
+  CHECK(w.p.pos[tip].x() - x_tip0 == Approx(f_test * compliance).epsilon(1e-3));
+  CHECK(w.bonds.counts().intact == 4);
+  // Just below the predicted load nothing breaks; just above, exactly one weakest bond does. The
+  // load is ramped slowly so that no dynamic overshoot adds to it.
+  auto ramp = [&](double from, double to, long long steps) {
+    for (long long k = 0; k < steps; k += 100) {
+      w.external_force[tip] = Vec3(from + (to - from) * static_cast<double>(k) / steps, 0, 0);
+      w.run(100);
+    }
+    w.external_force[tip] = Vec3(to, 0, 0);
+  };
+  ramp(f_test, 0.99 * sigma_c * area_min, 400000);
+  w.run(100000);
+  CHECK(w.bonds.counts().intact == 4);
+  // Up to 1 % above: the first failure is one of the weakest bonds (Rb = 0.004 m: bonds 0 and 1).
+  // The release then sends a stress wave that may break others; that is dynamics, not the limit.
+  int first_broken = -1;
+  for (long long k = 0; k < 100000 && first_broken < 0; ++k) {
+    w.external_force[tip] = Vec3((0.99 + 0.02 * k / 100000.0) * sigma_c * area_min, 0, 0);
+    w.step();
+    for (size_t b = 0; b < w.bonds.size(); ++b)
+      if (w.bonds.state[b] != kBondIntact) first_broken = static_cast<int>(b);
+  }
+  REQUIRE(first_broken >= 0);
+  CHECK(w.bonds.counts().broken_tension == 1);
+  CHECK((first_broken == 0 || first_broken == 1));
+}
+
+TEST_CASE("a broken bond never re-forms; the pair then obeys the linear contact law", "[bonds]") {
+  World w = bonded_pair(props(4e10, 4e10, 4e5, 1e12), 1e-7);
+  w.p.vel[1] = Vec3(1e-2, 0, 0);
+  REQUIRE(run_until_broken(w, 10000000) > 0);
+  // Push the pair back together through the original distance into overlap, and pull apart.
+  w.p.vel[1] = Vec3(-1e-2, 0, 0);
+  double max_tension = 0.0;
+  for (int s = 0; s < 30000; ++s) {
+    const double overlap = 2 * kR - (w.p.pos[1].x() - w.p.pos[0].x());  // at the force evaluation
+    w.step();
+    // Linear contact only: force on particle 1 = kn_contact * overlap (series of 2e6 and 2e6).
+    const double expected = overlap > 0 ? 1e6 * overlap : 0.0;
+    REQUIRE(w.p.force[1].x() == Approx(expected).margin(1e-9));
+    max_tension = std::max(max_tension, -w.p.force[1].x());
+  }
+  w.p.vel[1] = Vec3(1e-2, 0, 0);
+  w.run(30000);
+  CHECK(w.bonds.state[0] == kBondBrokenTension);
+  CHECK(w.bonds.counts().intact == 0);
+  CHECK(max_tension == 0.0);
+  CHECK(w.p.force[1].norm() == 0.0);  // apart again: nothing holds them
+}
+
+TEST_CASE("a bonded sample at rest stays at rest with the auto time step", "[bonds][stability]") {
+  // Reference: an elastic, damped system at equilibrium has no energy source; an unstable time
+  // step would make the kinetic energy grow exponentially. A too-large step must blow up, which
+  // shows the check can fail.
+  Scenario s;
+  s.seed = 8;
+  s.container.side_m = 0.03;
+  s.container.height_m = 0.03;
+  s.particles.radius_min_m = 0.0025;
+  s.particles.radius_max_m = 0.003;
+  s.settle.ratio_target = 1e-3;
+  s.output.vtu = false;
+  SampleInfo info;
+  const World settled = prepare_sample(s, info);
+  auto run_bonded = [&](double safety, long long steps) {
+    World w = settled;
+    REQUIRE(install_layered_bonds(w, s, s.container.height_m) > 100);
+    w.params.dt_safety = safety;
+    w.run(1);
+    const double ke0 = w.kinetic_energy() + 1e-15;
+    double ke_max = ke0;
+    for (long long k = 0; k < steps; k += 1000) {
+      w.run(1000);
+      ke_max = std::max(ke_max, w.kinetic_energy());
+      if (!std::isfinite(ke_max) || ke_max > 1e3 * ke0) break;
+    }
+    return std::make_pair(ke0, ke_max);
+  };
+  const auto stable = run_bonded(0.8, 100000);
+  CHECK(stable.second <= stable.first * 1.0001);
+  const auto unstable = run_bonded(4.0, 20000);
+  CHECK((!std::isfinite(unstable.second) || unstable.second > 100 * unstable.first));
+}
+
+TEST_CASE("layers: bonds take the strength of the layer at their depth", "[bonds][layers]") {
+  Scenario s;
+  s.layers = paper_layers();
+  CHECK(layer_index(s.layers, 0.0) == 0);
+  CHECK(layer_index(s.layers, 0.0799) == 0);
+  CHECK(layer_index(s.layers, 0.0801) == 1);
+  CHECK(layer_index(s.layers, 50.0) == 1);
+  World w;
+  w.add_material({"ball", 2e6, 2e6, 0.5, 0.0});
+  // A vertical column of touching spheres from z = 0.005 to 0.195 m; surface at 0.2 m.
+  for (int k = 0; k < 20; ++k) w.add_particle(Vec3(0, 0, 0.005 + 0.01 * k), 0.005, 2650, 0);
+  const size_t n = install_layered_bonds(w, s, 0.2);
+  CHECK(n == 19);
+  for (size_t k = 0; k < w.bonds.size(); ++k) {
+    const double mid_z = 0.5 * (w.p.pos[w.bonds.i[k]].z() + w.p.pos[w.bonds.j[k]].z());
+    const double expected = (0.2 - mid_z) < 0.08 ? 4.27e5 : 6.4e5;
+    CHECK(w.bonds.props[w.bonds.layer[k]].tensile_strength_pa == expected);
+  }
+}
