@@ -7,4 +7,6 @@ target_compile_definitions(conedem_tests PRIVATE
   CONEDEM_TEST_DATA_DIR="${PROJECT_SOURCE_DIR}/tests/data"
   CONEDEM_SHARED_DIR="${PROJECT_SOURCE_DIR}/../shared"
   CONEDEM_BINARY="$<TARGET_FILE:conedem>")
+# The CLI tests run the built executable.
+add_dependencies(conedem_tests conedem)
 catch_discover_tests(conedem_tests PROPERTIES TIMEOUT 600)
