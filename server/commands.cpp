@@ -10,6 +10,7 @@
 #include "solver/output.hpp"
 #include "solver/runs.hpp"
 #include "solver/scenario.hpp"
+#include "solver/shear.hpp"
 
 namespace conedem::cli {
 
@@ -34,6 +35,7 @@ const std::vector<Command>& commands() {
   static const std::vector<Command> list = {
       {"defaults", "print the fully resolved default scenario as JSON", cmd_defaults},
       {"settle", "prepare a settled sample: deposit, trim, settle", cmd_settle},
+      {"shear", "virtual direct shear test and Mohr-Coulomb fit", cmd_shear},
       {"bench", "throughput benchmark on the peer reference problems", cmd_bench},
       {"help", "show this help", cmd_help},
   };
@@ -101,6 +103,31 @@ int cmd_settle(int argc, char** argv) {
   json brief = summary;
   brief.erase("config");
   std::printf("%s\n", brief.dump(2).c_str());
+  return 0;
+}
+
+int cmd_shear(int argc, char** argv) {
+  Args args(argc, argv, 2, {"config", "out"}, {"quiet"});
+  if (args.help()) {
+    std::printf(
+        "usage: conedem shear --config FILE --out DIR [--quiet]\n\n"
+        "Prepares a bonded specimen in the split shear box (scenario key 'shear': box size, normal\n"
+        "loads, layer whose bond properties it gets, shear velocity and distance), shears it under\n"
+        "each normal load in parallel and fits Mohr-Coulomb T = c A + N tan(phi).\n"
+        "Writes DIR/curves.csv (one column set per load) and DIR/summary.json (cohesion_kpa,\n"
+        "friction_deg, r2, peaks).\n");
+    return 0;
+  }
+  const Scenario s = load_scenario(args.get("config"));
+  validate_shear(s);
+  const std::string out = args.require("out");
+  check_out_dir(out);
+  ProgressPrinter printer(args.has("quiet"));
+  RunContext ctx{out, [&](const Progress& p) { printer(p); }, nullptr};
+  json summary = run_shear(s, ctx);
+  printer.finish();
+  summary.erase("config");
+  std::printf("%s\n", summary.dump(2).c_str());
   return 0;
 }
 

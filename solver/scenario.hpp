@@ -92,6 +92,23 @@ inline std::vector<LayerConfig> paper_layers() {
   return {top, bottom};
 }
 
+// The virtual direct shear test (the paper's box and loads).
+struct ShearConfig {
+  double box_side_m = 0.06;
+  double box_height_m = 0.0508;           // split at mid-height
+  std::vector<double> normal_loads_n = {480.0, 615.0, 750.0, 885.0};
+  int layer = 0;                           // whose bond properties the specimen gets
+  double shear_velocity_m_s = 0.02;        // upper half, horizontal
+  double shear_distance_m = 0.006;         // 10 % of the box side
+  double servo_gain = 0.5;                 // fraction of the stiffness-limited gain
+  double servo_max_velocity_m_s = 0.05;
+  double consolidation_tolerance = 0.01;   // normal force within 1 % before shearing
+  long long max_consolidation_steps = 400000;
+  int record_every_steps = 100;
+  double peak_window_m = 0.25e-3;          // peak = mean within +-0.25 mm of the maximum
+  int parallel = 0;                        // loads run at once (0: one per core)
+};
+
 struct OutputConfig {
   bool vtu = true;        // write a VTU series with a .pvd index
   int vtu_frames = 10;    // frames per run phase
@@ -110,6 +127,7 @@ struct Scenario {
   OutputConfig output;
   BondConfig bonds;
   std::vector<LayerConfig> layers = paper_layers();
+  ShearConfig shear;
   json extra = json::object();  // sections owned by later modules, passed through verbatim
 
   double mean_radius_m() const { return 0.5 * (particles.radius_min_m + particles.radius_max_m); }
@@ -183,6 +201,21 @@ void describe(V& v, Scenario& s) {
     c.field("bond_tensile_strength_pa", l.bond_tensile_strength_pa, positive());
     c.field("bond_shear_strength_pa", l.bond_shear_strength_pa, positive());
     c.field("bond_friction_angle_deg", l.bond_friction_angle_deg, Bounds{0.0, 90.0, false, true, {}});
+  });
+  v.section("shear", [&](auto& c) {
+    c.field("box_side_m", s.shear.box_side_m, positive());
+    c.field("box_height_m", s.shear.box_height_m, positive());
+    c.field("normal_loads_n", s.shear.normal_loads_n, positive());
+    c.field("layer", s.shear.layer, in_range(0, 199));
+    c.field("shear_velocity_m_s", s.shear.shear_velocity_m_s, positive());
+    c.field("shear_distance_m", s.shear.shear_distance_m, positive());
+    c.field("servo_gain", s.shear.servo_gain, Bounds{0.0, 1.0, true, false, {}});
+    c.field("servo_max_velocity_m_s", s.shear.servo_max_velocity_m_s, positive());
+    c.field("consolidation_tolerance", s.shear.consolidation_tolerance, open_range(0.0, 0.5));
+    c.field("max_consolidation_steps", s.shear.max_consolidation_steps, in_range(1, 1e12));
+    c.field("record_every_steps", s.shear.record_every_steps, in_range(1, 1e9));
+    c.field("peak_window_m", s.shear.peak_window_m, non_negative());
+    c.field("parallel", s.shear.parallel, in_range(0, 256));
   });
   v.section("output", [&](auto& c) {
     c.field("vtu", s.output.vtu);

@@ -1,5 +1,6 @@
 #include "solver/walls.hpp"
 
+#include <algorithm>
 #include <cmath>
 
 namespace conedem {
@@ -60,11 +61,27 @@ bool wall_geometry(const Wall& w, const Vec3& x, double& gap, Vec3& n, Vec3& cp)
     case WallType::Plane: {
       const Vec3 d = x - w.origin;
       const double dist = d.dot(w.normal);
-      if (dist < 0.0) return false;  // behind the plane: never pull a sphere through it
       if (w.half_u > 0.0) {
+        // Rectangular plate: the closest point is the projection clamped to the rectangle, so a
+        // sphere near an edge touches the edge (no force jump when it slides past the edge).
         const Vec3 v_axis = w.normal.cross(w.u_axis);
-        if (std::abs(d.dot(w.u_axis)) > w.half_u || std::abs(d.dot(v_axis)) > w.half_v) return false;
+        const double pu = d.dot(w.u_axis), pv = d.dot(v_axis);
+        const double cu = std::clamp(pu, -w.half_u, w.half_u), cv = std::clamp(pv, -w.half_v, w.half_v);
+        if (cu == pu && cv == pv) {
+          if (dist < 0.0) return false;  // behind the face
+          gap = dist;
+          n = w.normal;
+          cp = x - dist * w.normal;
+          return true;
+        }
+        cp = w.origin + cu * w.u_axis + cv * v_axis;
+        const Vec3 r = x - cp;
+        gap = r.norm();
+        if (gap < 1e-14) return false;
+        n = r / gap;
+        return true;
       }
+      if (dist < 0.0) return false;  // behind the plane: never pull a sphere through it
       gap = dist;
       n = w.normal;
       cp = x - dist * w.normal;
