@@ -11,6 +11,8 @@
 #include "solver/runs.hpp"
 #include "solver/scenario.hpp"
 #include "solver/shear.hpp"
+#include "optimizer/measured_profile.hpp"
+#include "optimizer/penetration_job.hpp"
 
 namespace conedem::cli {
 
@@ -35,6 +37,7 @@ const std::vector<Command>& commands() {
   static const std::vector<Command> list = {
       {"defaults", "print the fully resolved default scenario as JSON", cmd_defaults},
       {"settle", "prepare a settled sample: deposit, trim, settle", cmd_settle},
+      {"penetrate", "cone penetration test: CI profile, trend, errors against data", cmd_penetrate},
       {"shear", "virtual direct shear test and Mohr-Coulomb fit", cmd_shear},
       {"bench", "throughput benchmark on the peer reference problems", cmd_bench},
       {"help", "show this help", cmd_help},
@@ -103,6 +106,50 @@ int cmd_settle(int argc, char** argv) {
   json brief = summary;
   brief.erase("config");
   std::printf("%s\n", brief.dump(2).c_str());
+  return 0;
+}
+
+int cmd_penetrate(int argc, char** argv) {
+  Args args(argc, argv, 2, {"config", "out", "data", "data-format", "cache"}, {"quiet", "paper-rate"});
+  if (args.help()) {
+    std::printf(
+        "usage: conedem penetrate --config FILE --out DIR [--data PROFILE] [--paper-rate] [--cache DIR] [--quiet]\n\n"
+        "Prepares (or reuses) the settled sample, installs the layered bonds and pushes the cone\n"
+        "(scenario key 'penetration') to the target depth. Writes DIR/profile.csv (raw samples:\n"
+        "depth_m, cone_force_n, shaft_force_n, ci_mpa, n_tip_contacts), DIR/profile_binned.csv\n"
+        "(depth_m, ci_mpa, trend_mpa and, with --data, field_mpa, field_sd_mpa, rel_err_pct),\n"
+        "DIR/summary.json and the ParaView files (particles.pvd, penetrometer.pvd, bonds.vtu,\n"
+        "contact_forces.vtu).\n"
+        "  --data PROFILE    measured profile (CSV depth_m,ci_mpa[,sd_mpa,n], JSON or Eijkelkamp export)\n"
+        "  --data-format F   csv|json|eijkelkamp (default: detected)\n"
+        "  --paper-rate      the paper's 0.01 m/s instead of the fast default velocity\n"
+        "  --cache DIR       settled-sample cache (reused when the packing inputs match)\n");
+    return 0;
+  }
+  Scenario s = load_scenario(args.get("config"));
+  if (args.has("paper-rate")) s.penetration.velocity_m_s = 0.01;
+  validate_penetration(s);
+  std::optional<MeasuredProfile> data;
+  if (args.has("data")) {
+    std::optional<ProfileFormat> fmt;
+    if (args.has("data-format")) fmt = profile_format_from_string(args.get("data-format"));
+    try {
+      data = load_profile_file(args.get("data"), fmt);
+    } catch (const ProfileError& e) {
+      throw UsageError(args.get("data") + ": " + e.what());
+    }
+    if (usable_depths(*data, s.penetration.depth_m).empty())
+      throw UsageError(args.get("data") + ": no measured depth within penetration.depth_m");
+  }
+  const std::string out = args.require("out");
+  check_out_dir(out);
+  ProgressPrinter printer(args.has("quiet"));
+  RunContext ctx{out, [&](const Progress& p) { printer(p); }, nullptr};
+  json summary = penetration_job(s, data, ctx, args.get("cache"));
+  printer.finish();
+  summary.erase("config");
+  summary.erase("binned");
+  std::printf("%s\n", summary.dump(2).c_str());
   return 0;
 }
 

@@ -50,10 +50,10 @@ const char* status_code_name(int status) {
 
 // Compares in time independent of where the strings differ, so response timing does not
 // reveal how much of a guessed token was right.
-bool equal_constant_time(const std::string& a, const std::string& b) {
-  unsigned char diff = a.size() == b.size() ? 0 : 1;
-  const std::string& ref = b.empty() ? a : b;
-  for (size_t k = 0; k < a.size(); ++k) diff |= static_cast<unsigned char>(a[k] ^ ref[k % ref.size()]);
+bool equal_constant_time(const std::string& presented, const std::string& secret) {
+  unsigned char diff = presented.size() == secret.size() ? 0 : 1;
+  for (size_t k = 0; k < presented.size(); ++k)
+    diff |= static_cast<unsigned char>(presented[k] ^ secret[k % secret.size()]);
   return diff == 0;
 }
 
@@ -125,7 +125,8 @@ HttpServer::HttpServer(HttpOptions options) : options_(std::move(options)), serv
 
   // Responses the library produces itself (no route, body over the cap) have no body: give
   // them the API's error shape. Responses that already carry one are left alone.
-  server_->set_error_handler([](const httplib::Request& req, httplib::Response& res) {
+  server_->set_error_handler(httplib::Server::HandlerWithResponse([](const httplib::Request& req,
+                                                                     httplib::Response& res) {
     if (!res.body.empty()) return httplib::Server::HandlerResponse::Unhandled;
     std::string message = "request failed";
     if (res.status == 404) message = "no such resource: " + req.method + " " + req.path;
@@ -133,7 +134,7 @@ HttpServer::HttpServer(HttpOptions options) : options_(std::move(options)), serv
     if (res.status == 400) message = "malformed request";
     send_error(res, res.status, status_code_name(res.status), message);
     return httplib::Server::HandlerResponse::Handled;
-  });
+  }));
   // Backstop only: wrap() already catches everything a handler throws.
   server_->set_exception_handler([](const httplib::Request&, httplib::Response& res, std::exception_ptr) {
     send_error(res, 500, "internal_error", "internal error");

@@ -12,6 +12,13 @@
 #include <string>
 
 #include <httplib.h>
+#include <nlohmann/json.hpp>
+
+// httplib.h includes <resolv.h>, whose `_res` macro breaks Eigen (it names a parameter
+// `_res`) in any file that includes Eigen after this header. Nothing here uses the resolver.
+#ifdef _res
+#undef _res
+#endif
 
 namespace conedem {
 

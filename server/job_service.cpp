@@ -321,7 +321,7 @@ json JobService::curves(std::int64_t id) {
     if (!fs::is_regular_file(path)) continue;  // not written yet
     curves.push_back({{"name", fs::path(file).stem().string()}, {"file", file}, {"columns", csv_columns(path)}});
   }
-  if (curves.empty()) throw ApiError(404, "not_available", "job " + std::to_string(id) + " has written no curves yet");
+  // An empty list (not 404) while the job has not written them yet: pollers need no special case.
   return {{"job_id", id}, {"status", to_string(run.status)}, {"curves", curves}};
 }
 

@@ -34,6 +34,28 @@ class VtuSeries {
   std::vector<double> times_;
 };
 
+// A .pvd collection written after every added file, so a partial run stays readable.
+class PvdIndex {
+ public:
+  PvdIndex() = default;
+  explicit PvdIndex(std::string path) : path_(std::move(path)) {}
+  void add(const std::string& file, double time_s);
+
+ private:
+  std::string path_;
+  std::vector<std::pair<std::string, double>> entries_;
+};
+
+// Per-particle counts of intact and broken bonds (VTU point fields for ParaView).
+std::vector<ScalarField> bond_fields(const World& w);
+// Every bond as a line with its state (0 intact, 1 broken in tension, 2 broken in shear).
+void write_bonds_vtu(const std::string& path, const World& w);
+// Contact-force network: a line between the centres of each touching pair, with |F| (N).
+void write_contact_network_vtu(const std::string& path, const World& w);
+// Triangulated surface of revolution of a (rho, z) profile about the vertical axis at `axis`.
+void write_revolution_vtu(const std::string& path, const Vec3& axis, const std::vector<std::pair<double, double>>& profile,
+                          int segments = 32);
+
 // Line segments with a scalar per segment (contact-force network, bonds) as a VTU file.
 void write_segments_vtu(const std::string& path, const std::vector<Vec3>& a, const std::vector<Vec3>& b,
                         const std::vector<ScalarField>& cell_fields);

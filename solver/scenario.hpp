@@ -109,6 +109,30 @@ struct ShearConfig {
   int parallel = 0;                        // loads run at once (0: one per core)
 };
 
+// The cone penetration test (the paper's Eijkelkamp cone by default).
+struct PenetrationConfig {
+  double apex_angle_deg = 60.0;
+  double projected_area_m2 = 2e-4;  // base diameter 15.96 mm
+  double shaft_diameter_m = 0.010;  // probing rod (assumed 10 mm; see docs/penetration.md)
+  double velocity_m_s = 0.1;        // fast default; the paper's 0.01 m/s is --paper-rate
+  double depth_m = 0.15;
+  double tool_kn_n_m = 2.0e6;       // soil-metal contact (in series with the ball's)
+  double tool_ks_n_m = 2.0e6;
+  double tool_friction = 0.3;       // soil-metal friction on cone and shaft
+  int sample_every_steps = 1000;    // the paper samples every 1000 cycles
+  double sample_every_m = 0.0;      // > 0: sample every this much depth instead
+  double comparison_step_m = 0.01;  // binned profile every 0.01 m (the field depths)
+  int trend_degree = 1;             // OLS trend polynomial degree
+};
+
+// The paper's geometry study: shapes x area ratios x heights.
+struct SweepConfig {
+  std::vector<std::string> shapes = {"box", "cylinder"};
+  std::vector<double> area_ratios = {18, 32, 50, 72, 98};
+  std::vector<double> heights_m = {0.20, 0.25, 0.30, 0.35};
+  int parallel = 0;  // models at once (0: one per core)
+};
+
 struct OutputConfig {
   bool vtu = true;        // write a VTU series with a .pvd index
   int vtu_frames = 10;    // frames per run phase
@@ -128,6 +152,8 @@ struct Scenario {
   BondConfig bonds;
   std::vector<LayerConfig> layers = paper_layers();
   ShearConfig shear;
+  PenetrationConfig penetration;
+  SweepConfig sweep;
   json extra = json::object();  // sections owned by later modules, passed through verbatim
 
   double mean_radius_m() const { return 0.5 * (particles.radius_min_m + particles.radius_max_m); }
@@ -216,6 +242,26 @@ void describe(V& v, Scenario& s) {
     c.field("record_every_steps", s.shear.record_every_steps, in_range(1, 1e9));
     c.field("peak_window_m", s.shear.peak_window_m, non_negative());
     c.field("parallel", s.shear.parallel, in_range(0, 256));
+  });
+  v.section("penetration", [&](auto& c) {
+    c.field("apex_angle_deg", s.penetration.apex_angle_deg, open_range(0.0, 180.0));
+    c.field("projected_area_m2", s.penetration.projected_area_m2, positive());
+    c.field("shaft_diameter_m", s.penetration.shaft_diameter_m, positive());
+    c.field("velocity_m_s", s.penetration.velocity_m_s, positive());
+    c.field("depth_m", s.penetration.depth_m, positive());
+    c.field("tool_kn_n_m", s.penetration.tool_kn_n_m, positive());
+    c.field("tool_ks_n_m", s.penetration.tool_ks_n_m, non_negative());
+    c.field("tool_friction", s.penetration.tool_friction, non_negative());
+    c.field("sample_every_steps", s.penetration.sample_every_steps, in_range(1, 1e9));
+    c.field("sample_every_m", s.penetration.sample_every_m, non_negative());
+    c.field("comparison_step_m", s.penetration.comparison_step_m, positive());
+    c.field("trend_degree", s.penetration.trend_degree, in_range(0, 5));
+  });
+  v.section("sweep", [&](auto& c) {
+    c.raw_strings("shapes", s.sweep.shapes, {"box", "cylinder"});
+    c.field("area_ratios", s.sweep.area_ratios, positive());
+    c.field("heights_m", s.sweep.heights_m, positive());
+    c.field("parallel", s.sweep.parallel, in_range(0, 256));
   });
   v.section("output", [&](auto& c) {
     c.field("vtu", s.output.vtu);

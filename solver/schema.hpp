@@ -114,6 +114,23 @@ class SchemaReader {
     const json* v = take(key);
     if (v) value = *v;
   }
+  void raw_strings(const char* key, std::vector<std::string>& value, const std::vector<std::string>& allowed) {
+    const json* v = take(key);
+    if (!v) return;
+    const std::string p = join_path(path_, key);
+    if (!v->is_array()) throw ConfigError(p, "must be an array of strings");
+    std::vector<std::string> out;
+    for (size_t k = 0; k < v->size(); ++k) {
+      const json& e = (*v)[k];
+      const std::string pk = p + "[" + std::to_string(k) + "]";
+      if (!e.is_string()) throw ConfigError(pk, "must be a string");
+      bool ok = allowed.empty();
+      for (const auto& a : allowed) ok = ok || a == e.get<std::string>();
+      if (!ok) throw ConfigError(pk, "unknown value \"" + e.get<std::string>() + "\"");
+      out.push_back(e.get<std::string>());
+    }
+    value = std::move(out);
+  }
   template <class F>
   void section(const char* key, F&& describe) {
     const json* v = take(key);
@@ -193,6 +210,9 @@ class SchemaWriter {
   }
   void raw(const char* key, json& value) {
     if (!value.is_null()) out_[key] = value;
+  }
+  void raw_strings(const char* key, std::vector<std::string>& value, const std::vector<std::string>&) {
+    out_[key] = value;
   }
   template <class F>
   void section(const char* key, F&& describe) {

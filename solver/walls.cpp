@@ -7,50 +7,43 @@ namespace conedem {
 
 namespace {
 
-// Distance from a point to the surface of a downward cone (apex at the origin, opening upwards
-// along +z, half-angle alpha, truncated at height h = base radius / tan(alpha)), measured in the
-// meridian plane of the point. The closest point of a surface of revolution lies in that plane,
-// so the 3D problem is a 2D point-to-segment problem (rho, z).
+// Closest point on a surface of revolution lies in the meridian plane of the point, so the 3D
+// problem is a 2D one in (rho, z). The cone's meridian profile is the generator from the apex
+// (0, 0) to the base rim (R, h), h = R / tan(alpha), then the flat shoulder from the rim in to the
+// shaft radius (r_shaft, h).
 bool cone_geometry(const Wall& w, const Vec3& x, double& gap, Vec3& n, Vec3& cp) {
   const Vec3 d = x - w.origin;
   const double rho = std::hypot(d.x(), d.y());
   const double ta = std::tan(w.half_angle_rad);
-  const double h = w.radius / ta;  // cone height above the apex
-  // Meridian radial unit vector (any direction on the axis).
-  Vec3 er = rho > 1e-14 ? Vec3(d.x() / rho, d.y() / rho, 0.0) : Vec3(1.0, 0.0, 0.0);
-  // Generator segment from the apex (0, 0) to the base rim (R, h) in (rho, z).
-  const double sx = w.radius, sz = h;
-  const double len2 = sx * sx + sz * sz;
-  double t = (rho * sx + d.z() * sz) / len2;
-  if (t < 0.0) t = 0.0;
-  if (t > 1.0) t = 1.0;
-  const double qx = t * sx, qz = t * sz;
-  double px = rho - qx, pz = d.z() - qz;
-  double dist = std::hypot(px, pz);
-  // Outward normal of the generator in (rho, z): (cos a, -sin a), pointing away from the axis
-  // and downwards. Points inside the cone body are on the negative side.
-  const double ca = std::cos(w.half_angle_rad), sa = std::sin(w.half_angle_rad);
-  const double side = rho * ca - d.z() * sa;
-  if (d.z() > h) return false;  // above the base: the shaft handles it
-  if (side < 0.0 && t > 0.0 && t < 1.0) {
-    // Centre inside the solid cone (deep overlap): keep pushing it out along the face normal.
-    gap = -dist;
-    n = er * ca - Vec3::UnitZ() * sa;
-    cp = w.origin + er * qx + Vec3::UnitZ() * qz;
+  const double h = w.radius / ta;
+  const Vec3 er = rho > 1e-14 ? Vec3(d.x() / rho, d.y() / rho, 0.0) : Vec3(1.0, 0.0, 0.0);
+  const double r_shaft = std::max(0.0, w.inner_radius);
+  // Candidate 1: the generator segment.
+  const double sx = w.radius, sz = h, len2 = sx * sx + sz * sz;
+  const double t = std::clamp((rho * sx + d.z() * sz) / len2, 0.0, 1.0);
+  double qx = t * sx, qz = t * sz;
+  double best = std::hypot(rho - qx, d.z() - qz);
+  // Candidate 2: the shoulder (horizontal segment at z = h from r_shaft to R).
+  const double sq = std::clamp(rho, r_shaft, w.radius);
+  const double dist2 = std::hypot(rho - sq, d.z() - h);
+  if (dist2 < best) {
+    best = dist2;
+    qx = sq;
+    qz = h;
+  }
+  const bool inside = d.z() >= 0.0 && d.z() <= h && rho < d.z() * ta;
+  if (!inside && d.z() > h && rho < r_shaft) return false;  // inside the shaft: not ours
+  cp = w.origin + er * qx + Vec3::UnitZ() * qz;
+  if (inside) {
+    // Centre inside the solid cone (a deep overlap): push it out through the nearest face.
+    gap = -best;
+    const double ca = std::cos(w.half_angle_rad), sa = std::sin(w.half_angle_rad);
+    n = (qz == h && dist2 <= best) ? Vec3::UnitZ() : Vec3(er * ca - Vec3::UnitZ() * sa);
     return true;
   }
-  if (dist < 1e-14) {
-    px = ca;
-    pz = -sa;
-    dist = 0.0;
-  }
-  gap = dist;
-  if (dist > 0.0) {
-    px /= dist;
-    pz /= dist;
-  }
-  n = er * px + Vec3::UnitZ() * pz;
-  cp = w.origin + er * qx + Vec3::UnitZ() * qz;
+  gap = best;
+  if (best < 1e-14) return false;
+  n = (er * (rho - qx) + Vec3::UnitZ() * (d.z() - qz)) / best;
   return true;
 }
 
@@ -131,6 +124,32 @@ Wall make_cylinder_inner(const std::string& name, double cx, double cy, double r
   w.name = name;
   w.origin = Vec3(cx, cy, 0.0);
   w.radius = radius;
+  w.material = material;
+  return w;
+}
+
+Wall make_cone(const std::string& name, const Vec3& apex, double apex_angle_rad, double base_radius,
+               double shaft_radius, uint16_t material) {
+  Wall w;
+  w.type = WallType::Cone;
+  w.name = name;
+  w.origin = apex;
+  w.half_angle_rad = 0.5 * apex_angle_rad;
+  w.radius = base_radius;
+  w.inner_radius = shaft_radius;
+  w.material = material;
+  return w;
+}
+
+Wall make_shaft(const std::string& name, const Vec3& apex, double cone_height, double shaft_radius, double length,
+                uint16_t material) {
+  Wall w;
+  w.type = WallType::CylinderOuter;
+  w.name = name;
+  w.origin = apex;
+  w.radius = shaft_radius;
+  w.z_min = cone_height;
+  w.z_max = cone_height + length;
   w.material = material;
   return w;
 }

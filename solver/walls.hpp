@@ -27,6 +27,7 @@ struct Wall {
   double half_u = 0.0, half_v = 0.0;
   double radius = 0.0;         // cylinder radius; cone: base radius
   double half_angle_rad = 0.0; // cone: half the apex angle
+  double inner_radius = 0.0;   // cone: shaft radius; the flat shoulder spans inner_radius..radius
   double z_min = -1e30, z_max = 1e30;  // axial extent relative to origin.z() (cylinders, cone)
   Vec3 velocity = Vec3::Zero();        // prescribed translation, m/s
   uint16_t material = 0;
@@ -45,5 +46,11 @@ bool wall_geometry(const Wall& w, const Vec3& x, double& gap, Vec3& n, Vec3& cp)
 // Convenience constructors.
 Wall make_plane(const std::string& name, const Vec3& point, const Vec3& normal, uint16_t material);
 Wall make_cylinder_inner(const std::string& name, double cx, double cy, double radius, uint16_t material);
+// Downward cone with its apex at `apex`, apex angle (full) and base radius, joined by a flat
+// shoulder to a shaft of `shaft_radius`; and the shaft itself from the cone base upwards.
+Wall make_cone(const std::string& name, const Vec3& apex, double apex_angle_rad, double base_radius,
+               double shaft_radius, uint16_t material);
+Wall make_shaft(const std::string& name, const Vec3& apex, double cone_height, double shaft_radius, double length,
+                uint16_t material);
 
 }  // namespace conedem

@@ -683,6 +683,7 @@ void wall_fields(A& a, W& w) {
   a.pod(w.half_v);
   a.pod(w.radius);
   a.pod(w.half_angle_rad);
+  a.pod(w.inner_radius);
   a.pod(w.z_min);
   a.pod(w.z_max);
   a.pod(w.velocity);
