@@ -13,6 +13,7 @@
 #include "solver/shear.hpp"
 #include "optimizer/measured_profile.hpp"
 #include "optimizer/penetration_job.hpp"
+#include "optimizer/sweep_job.hpp"
 
 namespace conedem::cli {
 
@@ -38,6 +39,7 @@ const std::vector<Command>& commands() {
       {"defaults", "print the fully resolved default scenario as JSON", cmd_defaults},
       {"settle", "prepare a settled sample: deposit, trim, settle", cmd_settle},
       {"penetrate", "cone penetration test: CI profile, trend, errors against data", cmd_penetrate},
+      {"sweep", "the paper's geometry study: shape x area ratio x height", cmd_sweep},
       {"shear", "virtual direct shear test and Mohr-Coulomb fit", cmd_shear},
       {"bench", "throughput benchmark on the peer reference problems", cmd_bench},
       {"help", "show this help", cmd_help},
@@ -109,6 +111,53 @@ int cmd_settle(int argc, char** argv) {
   return 0;
 }
 
+namespace {
+
+// --data PROFILE [--data-format F]: the measured profile, checked against the penetration depth.
+std::optional<MeasuredProfile> load_data_option(const Args& args, const Scenario& s) {
+  if (!args.has("data")) return std::nullopt;
+  std::optional<ProfileFormat> fmt;
+  if (args.has("data-format")) fmt = profile_format_from_string(args.get("data-format"));
+  MeasuredProfile data;
+  try {
+    data = load_profile_file(args.get("data"), fmt);
+  } catch (const ProfileError& e) {
+    throw UsageError(args.get("data") + ": " + e.what());
+  }
+  if (usable_depths(data, s.penetration.depth_m).empty())
+    throw UsageError(args.get("data") + ": no measured depth within penetration.depth_m");
+  return data;
+}
+
+}  // namespace
+
+int cmd_sweep(int argc, char** argv) {
+  Args args(argc, argv, 2, {"config", "out", "data", "data-format", "cache"}, {"quiet", "paper-rate"});
+  if (args.help()) {
+    std::printf(
+        "usage: conedem sweep --config FILE --out DIR [--data PROFILE] [--paper-rate] [--cache DIR] [--quiet]\n\n"
+        "Runs the penetration test for every model of the scenario's 'sweep' section (shapes x\n"
+        "area_ratios x heights_m; default the paper's grid: box and cylinder x 18, 32, 50, 72, 98 x\n"
+        "0.20, 0.25, 0.30, 0.35 m), models in parallel (sweep.parallel, 0 = one per core), settled\n"
+        "samples reused from --cache (default DIR/sample_cache). Writes DIR/sweep.csv (one row per\n"
+        "model), DIR/summary.json and each model's files under DIR/models/.\n");
+    return 0;
+  }
+  Scenario s = load_scenario(args.get("config"));
+  if (args.has("paper-rate")) s.penetration.velocity_m_s = 0.01;
+  sweep_models(s);  // validates every model before anything runs
+  const std::optional<MeasuredProfile> data = load_data_option(args, s);
+  const std::string out = args.require("out");
+  check_out_dir(out);
+  ProgressPrinter printer(args.has("quiet"));
+  RunContext ctx{out, [&](const Progress& p) { printer(p); }, nullptr};
+  json summary = sweep_job(s, data, ctx, args.get("cache", out + "/sample_cache"));
+  printer.finish();
+  summary.erase("config");
+  std::printf("%s\n", summary.dump(2).c_str());
+  return 0;
+}
+
 int cmd_penetrate(int argc, char** argv) {
   Args args(argc, argv, 2, {"config", "out", "data", "data-format", "cache"}, {"quiet", "paper-rate"});
   if (args.help()) {
@@ -129,18 +178,7 @@ int cmd_penetrate(int argc, char** argv) {
   Scenario s = load_scenario(args.get("config"));
   if (args.has("paper-rate")) s.penetration.velocity_m_s = 0.01;
   validate_penetration(s);
-  std::optional<MeasuredProfile> data;
-  if (args.has("data")) {
-    std::optional<ProfileFormat> fmt;
-    if (args.has("data-format")) fmt = profile_format_from_string(args.get("data-format"));
-    try {
-      data = load_profile_file(args.get("data"), fmt);
-    } catch (const ProfileError& e) {
-      throw UsageError(args.get("data") + ": " + e.what());
-    }
-    if (usable_depths(*data, s.penetration.depth_m).empty())
-      throw UsageError(args.get("data") + ": no measured depth within penetration.depth_m");
-  }
+  const std::optional<MeasuredProfile> data = load_data_option(args, s);
   const std::string out = args.require("out");
   check_out_dir(out);
   ProgressPrinter printer(args.has("quiet"));

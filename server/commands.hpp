@@ -5,6 +5,7 @@ int cmd_defaults(int argc, char** argv);
 int cmd_settle(int argc, char** argv);
 int cmd_penetrate(int argc, char** argv);
 int cmd_shear(int argc, char** argv);
+int cmd_sweep(int argc, char** argv);
 int cmd_bench(int argc, char** argv);
 int main_dispatch(int argc, char** argv);
 }  // namespace conedem::cli
