@@ -96,7 +96,7 @@ void validate_shear(const Scenario& s) {
 }
 
 ShearCurve shear_one_load(World w, const Scenario& s, double normal_n, std::atomic<bool>* cancel,
-                          const std::function<void(double)>& progress) {
+                          const std::function<void(double)>& progress, const std::function<void(const World&)>& done) {
   const auto t0 = std::chrono::steady_clock::now();
   ShearCurve c;
   c.normal_target_n = normal_n;
@@ -138,6 +138,8 @@ ShearCurve shear_one_load(World w, const Scenario& s, double normal_n, std::atom
     }
   }
   c.steps = w.step_index;
+  c.bonds_end = w.bonds.counts();
+  if (done) done(w);
   if (!c.shear_force_n.empty()) {
     // The paper's rule, made robust to the spikes of a DEM force signal: the peak is the largest
     // mean of the values within +-window of a displacement, i.e. the maximum of the windowed
@@ -201,6 +203,13 @@ json run_shear(const Scenario& s_in, const RunContext& ctx) {
         k = next++;
       }
       try {
+        auto write_state = [&, k](const World& end) {
+          if (ctx.out_dir.empty() || !s.output.vtu) return;
+          const std::string tag = ctx.out_dir + "/shear_" + std::to_string(std::llround(loads[k])) + "N";
+          VtuSeries series(ctx.out_dir, "shear_" + std::to_string(std::llround(loads[k])) + "N_particles");
+          series.write_frame(end, bond_fields(end));
+          write_bonds_vtu(tag + "_bonds.vtu", end);
+        };
         curves[k] = shear_one_load(specimen, s, loads[k], ctx.cancel, [&, k](double f) {
           std::lock_guard<std::mutex> lock(mu);
           fraction[k] = f;
@@ -209,7 +218,7 @@ json run_shear(const Scenario& s_in, const RunContext& ctx) {
           if (ctx.progress)
             ctx.progress({0.3 + 0.7 * total / loads.size(), "shear",
                           std::to_string(static_cast<int>(loads[k])) + " N: " + std::to_string(static_cast<int>(100 * f)) + " %"});
-        });
+        }, write_state);
       } catch (...) {
         std::lock_guard<std::mutex> lock(mu);
         if (!failure) failure = std::current_exception();
@@ -237,6 +246,9 @@ json run_shear(const Scenario& s_in, const RunContext& ctx) {
                      {"normal_mean_n", c.normal_mean_n},
                      {"normal_mean_error", std::abs(c.normal_mean_n - c.normal_target_n) / c.normal_target_n},
                      {"bonds_broken", c.bonds_broken.empty() ? 0.0 : c.bonds_broken.back()},
+                     {"bonds_intact_end", c.bonds_end.intact},
+                     {"bonds_broken_tension_end", c.bonds_end.broken_tension},
+                     {"bonds_broken_shear_end", c.bonds_end.broken_shear},
                      {"steps", c.steps},
                      {"wall_s", c.wall_s}});
     normals.push_back(c.normal_target_n);
@@ -288,6 +300,12 @@ json run_shear(const Scenario& s_in, const RunContext& ctx) {
       csv << '\n';
     }
     summary["files"] = {"summary.json", "curves.csv"};
+    if (s.output.vtu)
+      for (double load : loads) {
+        const std::string tag = "shear_" + std::to_string(std::llround(load)) + "N";
+        summary["files"].push_back(tag + "_particles.pvd");
+        summary["files"].push_back(tag + "_bonds.vtu");
+      }
     write_text_file(ctx.out_dir + "/summary.json", summary.dump(2) + "\n");
   }
   return summary;

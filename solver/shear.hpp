@@ -12,6 +12,7 @@ struct ShearCurve {
   double normal_target_n = 0.0;
   std::vector<double> displacement_m, shear_force_n, normal_force_n, plate_dz_m;
   std::vector<double> bonds_broken;
+  BondCounts bonds_end;
   double peak_shear_n = 0.0;       // the paper's rule: mean within the window around the maximum
   double max_shear_n = 0.0;
   double displacement_at_max_m = 0.0;
@@ -26,8 +27,10 @@ struct ShearCurve {
 void validate_shear(const Scenario& s);
 
 // One load on a prepared (bonded) specimen in the split box.
+// `done` receives the specimen at the end of the test (ParaView output of the failed bonds).
 ShearCurve shear_one_load(World specimen, const Scenario& s, double normal_n, std::atomic<bool>* cancel,
-                          const std::function<void(double)>& progress = {});
+                          const std::function<void(double)>& progress = {},
+                          const std::function<void(const World&)>& done = {});
 
 // Prepares the specimen once, shears it under every load (in parallel), fits Mohr-Coulomb and
 // writes curves.csv and summary.json (cohesion_kpa, friction_deg, r2, peaks) into the folder.
