@@ -70,19 +70,7 @@ void VtuSeries::write_frame(const World& w, const std::vector<ScalarField>& extr
   o << "      </PointData>\n    </Piece>\n  </UnstructuredGrid>\n</VTKFile>\n";
   if (!o) throw std::runtime_error("write failed: " + path);
   files_.push_back(name);
-  times_.push_back(w.time_s);
-  write_pvd();
-}
-
-void VtuSeries::write_pvd() const {
-  std::ofstream o(pvd_path());
-  o << "<?xml version=\"1.0\"?>\n<VTKFile type=\"Collection\" version=\"0.1\">\n  <Collection>\n";
-  for (size_t k = 0; k < files_.size(); ++k) {
-    char buf[256];
-    std::snprintf(buf, sizeof buf, "    <DataSet timestep=\"%.9g\" part=\"0\" file=\"%s\"/>\n", times_[k], files_[k].c_str());
-    o << buf;
-  }
-  o << "  </Collection>\n</VTKFile>\n";
+  index_.add(name, w.time_s);
 }
 
 void write_segments_vtu(const std::string& path, const std::vector<Vec3>& a, const std::vector<Vec3>& b,

@@ -15,25 +15,6 @@ struct ScalarField {
   std::vector<double> values;
 };
 
-// A VTU series: frame_<k>.vtu files and one series.pvd that lists them with their times.
-class VtuSeries {
- public:
-  VtuSeries() = default;
-  VtuSeries(std::string dir, std::string prefix) : dir_(std::move(dir)), prefix_(std::move(prefix)) {}
-  bool enabled() const { return !dir_.empty(); }
-  // Writes particles (id, radius, velocity, displacement, and any extra fields) and updates
-  // the .pvd index so a partial run is still readable.
-  void write_frame(const World& w, const std::vector<ScalarField>& extra = {});
-  const std::vector<std::string>& files() const { return files_; }
-  std::string pvd_path() const { return dir_ + "/" + prefix_ + ".pvd"; }
-
- private:
-  void write_pvd() const;
-  std::string dir_, prefix_;
-  std::vector<std::string> files_;
-  std::vector<double> times_;
-};
-
 // A .pvd collection written after every added file, so a partial run stays readable.
 class PvdIndex {
  public:
@@ -44,6 +25,25 @@ class PvdIndex {
  private:
   std::string path_;
   std::vector<std::pair<std::string, double>> entries_;
+};
+
+// A VTU series: frame_<k>.vtu files and one series.pvd that lists them with their times.
+class VtuSeries {
+ public:
+  VtuSeries() = default;
+  VtuSeries(std::string dir, std::string prefix)
+      : dir_(std::move(dir)), prefix_(std::move(prefix)), index_(dir_ + "/" + prefix_ + ".pvd") {}
+  bool enabled() const { return !dir_.empty(); }
+  // Writes particles (id, radius, velocity, displacement, and any extra fields) and updates
+  // the .pvd index so a partial run is still readable.
+  void write_frame(const World& w, const std::vector<ScalarField>& extra = {});
+  const std::vector<std::string>& files() const { return files_; }
+  std::string pvd_path() const { return dir_ + "/" + prefix_ + ".pvd"; }
+
+ private:
+  std::string dir_, prefix_;
+  PvdIndex index_;
+  std::vector<std::string> files_;
 };
 
 // Per-particle counts of intact and broken bonds (VTU point fields for ParaView).
