@@ -23,7 +23,7 @@ cfg["seed"] = int(sys.argv[2])
 cfg.setdefault("penetration", {})["velocity_m_s"] = float(sys.argv[3])
 print(json.dumps(cfg))
 PY
-  build/conedem penetrate --config "$out/$name.json" --out "$out/$name" --cache "$out/cache" --quiet >/dev/null
+  ${CONEDEM:-build/conedem} penetrate --config "$out/$name.json" --out "$out/$name" --cache "$out/cache" --quiet >/dev/null
 }
 # Two at a time on the two cores; the slow seeds first.
 run v0.01_s1 1 0.01 & run v0.01_s2 2 0.01; wait
