@@ -71,7 +71,7 @@ TEST_CASE("bonded pair in pure tension: slope kn A, breaks at sigma_c A", "[bond
   CHECK(kn * kArea * u_fail == Approx(sigma_c * kArea).epsilon(1e-2));
 }
 
-TEST_CASE("pure shear breaks at tau_c A; pure twist at tau_c J / Rb; pure bending at sigma_c I / Rb", "[bonds][analytic]") {
+TEST_CASE("pure shear breaks at tau_c A, pure twist at tau_c J / Rb, pure bending at sigma_c I / Rb", "[bonds][analytic]") {
   // Reference: peripheral stresses of the bond disc, tau = |Fs| / A + beta |Mt| Rb / J and
   // sigma = Fn / A + beta |Mb| Rb / I with beta = 1.
   const double kn = 4e10, ks = 2e10, sigma_c = 5e5, tau_c = 3e5;
@@ -170,7 +170,7 @@ TEST_CASE("bonded chain under a tip load: springs in series, breaks at the weake
   CHECK((first_broken == 0 || first_broken == 1));
 }
 
-TEST_CASE("a broken bond never re-forms; the pair then obeys the linear contact law", "[bonds]") {
+TEST_CASE("a broken bond never re-forms and the pair then obeys the linear contact law", "[bonds]") {
   World w = bonded_pair(props(4e10, 4e10, 4e5, 1e12), 1e-7);
   w.p.vel[1] = Vec3(1e-2, 0, 0);
   REQUIRE(run_until_broken(w, 10000000) > 0);

@@ -219,7 +219,7 @@ TEST_CASE("sphere on an incline rolls at 5/7 g sin(theta) or slides at g (sin - 
   }
 }
 
-TEST_CASE("settled pile: floor and wall loads add up to the weight; frictional walls carry part", "[core][conservation]") {
+TEST_CASE("settled pile: floor and wall loads add up to the weight, frictional walls carry part", "[core][conservation]") {
   // Reference: static equilibrium of the whole sample (sum of external forces = 0); with
   // frictional side walls part of the weight goes into them (Janssen's silo effect).
   // Deposited with its working friction and not trimmed: trimming unloads the top and the
