@@ -6,12 +6,19 @@ set -euo pipefail
 packages=(g++ cmake make pkg-config libeigen3-dev nlohmann-json3-dev libnlopt-cxx-dev
           libcpp-httplib-dev libsqlite3-dev sqlite3)
 if [[ "${1:-}" == "--test" ]]; then
-  packages+=(catch2)
+  # The browser test: Debian's Chromium, driven from Node by playwright-core (tests/browser).
+  packages+=(catch2 chromium)
 fi
 missing=()
 for p in "${packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
 done
+if [[ "${1:-}" == "--test" ]]; then
+  # Node and npm by command, not by package: a Node from another source (which bundles npm and
+  # conflicts with Debian's npm package) serves as well, and must not be replaced.
+  command -v node >/dev/null || missing+=(nodejs)
+  command -v npm >/dev/null || missing+=(npm)
+fi
 if ((${#missing[@]})); then
   echo "install-deps: installing ${missing[*]}"
   SUDO=""

@@ -1,12 +1,32 @@
 #!/usr/bin/env bash
-# Installs what is missing, builds ConeDEM (Release) and runs the main job.
-# Until the REST service lands, the main job is the settle demo: the paper's smallest model
-# (0.06 x 0.06 x 0.20 m box) deposited, trimmed and settled, with ParaView output in demo/.
+# Installs what is missing, builds ConeDEM (Release) and runs the main job: the REST service
+# with its dashboard, on http://127.0.0.1:${PORT:-8080}/ (this machine only), with its SQLite
+# database and run files under var/. The first start (empty database) seeds it with the real
+# Eijkelkamp export as a dataset and a small settle job as the first queued job; it finishes a
+# few seconds after the start. Later starts keep what is there. Ctrl-C (or SIGTERM) stops it;
+# a job still running then is re-queued at the next start.
+#   PORT=9000 scripts/run-main.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/install-deps.sh
 cmake -S . -B build -DCMAKE_BUILD_TYPE=Release -DCONEDEM_BUILD_TESTS=OFF >/dev/null
 cmake --build build -j"$(nproc)" --target conedem
-out="demo/settle-$(date +%Y%m%d-%H%M%S)"
-./build/conedem settle --config examples/settle_paper_small.json --out "$out"
-echo "settled sample, summary and ParaView series (settle.pvd) in $out"
+port="${PORT:-8080}"
+mkdir -p var
+seed=()
+export_file=../shared/data/eijkelkamp/harper_adams_2026-01-22.txt
+if [[ -f $export_file ]]; then
+  seed+=(--seed-dataset "$export_file")
+else
+  echo "run-main: $export_file not found; starting without the seed dataset" >&2
+fi
+# The demo run: ~400 particles, deposited and settled in a few seconds.
+cat > var/seed_job.json <<'JSON'
+{"type": "settle",
+ "config": {"seed": 1,
+            "container": {"shape": "box", "side_m": 0.04, "height_m": 0.04},
+            "particles": {"radius_min_m": 0.0025, "radius_max_m": 0.003}}}
+JSON
+seed+=(--seed-job var/seed_job.json)
+echo "run-main: dashboard at http://127.0.0.1:$port/ once the server says it is listening"
+exec ./build/conedem serve --port "$port" --db var/conedem.db --data-dir var/runs --workers 1 "${seed[@]}"

@@ -6,6 +6,7 @@
 #include <map>
 
 #include "server/cli_util.hpp"
+#include "server/http_serve.hpp"
 #include "solver/bench.hpp"
 #include "solver/output.hpp"
 #include "solver/runs.hpp"
@@ -42,6 +43,7 @@ const std::vector<Command>& commands() {
       {"sweep", "the paper's geometry study: shape x area ratio x height", cmd_sweep},
       {"shear", "virtual direct shear test and Mohr-Coulomb fit", cmd_shear},
       {"bench", "throughput benchmark on the peer reference problems", cmd_bench},
+      {"serve", "REST API, job queue and dashboard (see docs/service.md)", cmd_serve},
       {"help", "show this help", cmd_help},
   };
   return list;

@@ -97,6 +97,7 @@ int cmd_serve(int argc, char** argv) {
   if (!(options.jobs.max_particles >= 1)) throw UsageError("--max-particles must be >= 1");
   if (body_mb < 1 || body_mb > 1024) throw UsageError("--max-body-mb must be in [1, 1024]");
   if (http_threads < 4 || http_threads > 4096) throw UsageError("--http-threads must be in [4, 4096]");
+  if (!fs::is_directory(options.http.web_dir)) throw UsageError("--web-dir " + options.http.web_dir + " is not a folder");
   options.http.max_body_bytes = static_cast<size_t>(body_mb) << 20;
   options.http.threads = static_cast<int>(http_threads);
 
@@ -112,10 +113,12 @@ int cmd_serve(int argc, char** argv) {
 
   // Block the stop signals in every thread (the mask is inherited), and take them on one
   // thread with sigwait: the shutdown then runs as ordinary code, not in a signal handler.
+  // SIGUSR1 only wakes that thread when the server ends for another reason.
   sigset_t stop_signals;
   sigemptyset(&stop_signals);
   sigaddset(&stop_signals, SIGINT);
   sigaddset(&stop_signals, SIGTERM);
+  sigaddset(&stop_signals, SIGUSR1);
   pthread_sigmask(SIG_BLOCK, &stop_signals, nullptr);
 
   ServiceApp app(options);
@@ -123,16 +126,20 @@ int cmd_serve(int argc, char** argv) {
   for (const auto id : app.requeued()) std::printf("re-queued interrupted job %lld\n", static_cast<long long>(id));
   seed_if_empty(app, args.get("seed-dataset"), args.get("seed-job"));
 
-  std::atomic<bool> signalled{false};
+  std::atomic<bool> signalled{false}, finished{false};
   std::thread signal_thread([&] {
-    int sig = 0;
-    sigwait(&stop_signals, &sig);
-    if (sig == SIGINT || sig == SIGTERM) {
-      signalled = true;
-      std::printf("conedem serve: %s received, stopping\n", sig == SIGINT ? "SIGINT" : "SIGTERM");
-      std::fflush(stdout);
+    for (;;) {
+      int sig = 0;
+      sigwait(&stop_signals, &sig);
+      if (sig == SIGINT || sig == SIGTERM) {
+        signalled = true;
+        std::printf("conedem serve: %s received, stopping\n", sig == SIGINT ? "SIGINT" : "SIGTERM");
+        std::fflush(stdout);
+        app.http().stop();
+        return;
+      }
+      if (finished) return;  // our own wake-up; a stray SIGUSR1 from outside is ignored
     }
-    app.http().stop();
   });
 
   const std::string& host = options.http.host;
@@ -143,7 +150,8 @@ int cmd_serve(int argc, char** argv) {
   app.run();
 
   // The accept loop ended; if not by a signal, wake the signal thread so it can be joined.
-  if (!signalled) pthread_kill(signal_thread.native_handle(), SIGTERM);
+  finished = true;
+  if (!signalled) pthread_kill(signal_thread.native_handle(), SIGUSR1);
   signal_thread.join();
   app.stop();  // running jobs -> interrupted, re-queued at the next start
   std::printf("conedem serve: stopped\n");

@@ -121,6 +121,9 @@ HttpServer::HttpServer(HttpOptions options) : options_(std::move(options)), serv
   // would pay a reconnect every 5 requests.
   server_->set_keep_alive_max_count(10000);
   server_->set_keep_alive_timeout(5);
+  // The library sends headers and body in separate writes; with Nagle's algorithm on, the
+  // body then waits for the client's delayed ACK (40 ms on Linux) on every keep-alive request.
+  server_->set_tcp_nodelay(true);
   server_->set_default_headers({{"X-Content-Type-Options", "nosniff"}});
 
   // Responses the library produces itself (no route, body over the cap) have no body: give
@@ -131,7 +134,14 @@ HttpServer::HttpServer(HttpOptions options) : options_(std::move(options)), serv
     std::string message = "request failed";
     if (res.status == 404) message = "no such resource: " + req.method + " " + req.path;
     if (res.status == 413) message = "the request body is larger than this server accepts";
-    if (res.status == 400) message = "malformed request";
+    if (res.status == 400) {
+      // The library refuses a POST that has neither Content-Length nor chunked encoding
+      // before any route runs (curl -X POST without -d sends such requests).
+      const bool no_length = !req.has_header("Content-Length") && !req.has_header("Transfer-Encoding");
+      message = (req.method == "POST" || req.method == "PUT") && no_length
+                    ? "a " + req.method + " request needs a Content-Length header (0 for an empty body)"
+                    : "malformed request";
+    }
     send_error(res, res.status, status_code_name(res.status), message);
     return httplib::Server::HandlerResponse::Handled;
   }));
@@ -218,8 +228,11 @@ void HttpServer::serve_static(const httplib::Request& req, httplib::Response& re
   if (!is_safe_web_path(path)) throw not_found("no such file: " + req.path);
   if (web_root_.empty()) throw not_found("this server serves no web folder");
   // Canonical form resolves symbolic links too, so a link inside web/ cannot lead out of it.
+  // Relative to the root: "//etc/passwd" must not become the absolute path /etc/passwd.
+  const size_t start = path.find_first_not_of('/');
+  const std::string relative = start == std::string::npos ? "index.html" : path.substr(start);
   std::error_code ec;
-  const fs::path file = fs::weakly_canonical(web_root_ / path.substr(1), ec);
+  const fs::path file = fs::weakly_canonical(web_root_ / relative, ec);
   if (ec || !is_within(web_root_, file) || !fs::is_regular_file(file)) throw not_found("no such file: " + req.path);
   send_web_file(fs::relative(file, web_root_).string(), res);
   res.set_header("X-Frame-Options", "DENY");

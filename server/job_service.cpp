@@ -106,6 +106,7 @@ std::vector<std::int64_t> JobService::start() {
   // Runs still marked running belong to a process that died; interrupted ones (from a
   // crash or a graceful stop) get another attempt.
   store_.mark_running_as_interrupted();
+  changed();
   std::vector<std::int64_t> requeued;
   RunFilter filter;
   filter.status = RunStatus::interrupted;
@@ -115,6 +116,7 @@ std::vector<std::int64_t> JobService::start() {
     if (page.items.empty()) break;
     for (const auto& run : page.items) {
       store_.requeue(run.id);
+      changed();
       requeued.push_back(run.id);
     }
   }
@@ -217,6 +219,7 @@ RunRecord JobService::submit(const json& request) {
     fresh.code_version = options_.code_version;
     try {
       run = store_.create_run(fresh);
+      changed();
     } catch (const NotFoundError& e) {  // the dataset went away since the check above
       throw bad_request("unknown_dataset", e.what(), "dataset_id");
     }
@@ -255,7 +258,36 @@ RunRecord JobService::require(std::int64_t id) {
 
 RunRecord JobService::get(std::int64_t id) { return require(id); }
 
-Page<RunRecord> JobService::list(const RunFilter& filter) { return store_.list_runs(filter); }
+Page<RunRecord> JobService::list(const RunFilter& filter) {
+  // Reading a page costs a JSON parse of every run's config and result in the store; a
+  // dashboard (or many) polling the same page would pay it on every poll. So identical
+  // queries share a snapshot while nothing has changed: every write this service makes
+  // bumps generation_, and a snapshot is also dropped after list_snapshot_max_age, so
+  // writes by another process sharing the database show up within that age.
+  const std::string key = std::to_string(filter.status ? static_cast<int>(*filter.status) : -1) + "/" +
+                          std::to_string(filter.type ? static_cast<int>(*filter.type) : -1) + "/" +
+                          std::to_string(filter.dataset_id.value_or(-1)) + "/" + std::to_string(filter.limit) + "/" +
+                          std::to_string(filter.offset);
+  const std::uint64_t generation = generation_.load();
+  const auto now = std::chrono::steady_clock::now();
+  {
+    std::lock_guard lock(list_mutex_);
+    const auto it = list_snapshots_.find(key);
+    if (it != list_snapshots_.end() && it->second.generation == generation &&
+        now - it->second.taken < options_.list_snapshot_max_age)
+      return it->second.page;
+  }
+  Page<RunRecord> page = store_.list_runs(filter);
+  for (auto& run : page.items) {  // the list view shows neither; no need to keep them
+    run.config = nullptr;
+    run.result = nullptr;
+  }
+  std::lock_guard lock(list_mutex_);
+  if (list_snapshots_.size() >= 64) list_snapshots_.clear();  // many distinct queries: start over
+  // Stamped with the generation read before the query: a write during it makes this stale at once.
+  list_snapshots_[key] = ListSnapshot{page, generation, now};
+  return page;
+}
 
 std::int64_t JobService::queued_count() {
   RunFilter filter;
@@ -281,7 +313,11 @@ CancelOutcome JobService::cancel(std::int64_t id) {
   switch (run.status) {
     case RunStatus::queued:
     case RunStatus::interrupted:
-      return {store_.update_status(id, RunStatus::cancelled, "cancelled on request"), false};
+    {
+      RunRecord cancelled = store_.update_status(id, RunStatus::cancelled, "cancelled on request");
+      changed();
+      return {cancelled, false};
+    }
     case RunStatus::cancelled:
       return {run, false};  // asking twice is harmless
     case RunStatus::running:
@@ -293,9 +329,13 @@ CancelOutcome JobService::cancel(std::int64_t id) {
 
 void JobService::remove(std::int64_t id) {
   {
+    // The store's status decides, not active_: a worker leaves active_ a moment after it has
+    // written the final status, and from that write on the run is no longer its to touch.
     std::lock_guard lock(mutex_);
-    if (active_.count(id)) throw conflict("job " + std::to_string(id) + " is running; cancel it first");
-    const auto deleted = store_.delete_run(id);  // ConflictError if running elsewhere
+    const RunRecord run = require(id);
+    if (run.status == RunStatus::running) throw conflict("job " + std::to_string(id) + " is running; cancel it first");
+    const auto deleted = store_.delete_run(id);  // ConflictError if it started meanwhile elsewhere
+    changed();
     if (!deleted) throw not_found("no job " + std::to_string(id));
   }
   std::error_code ignored;
@@ -374,8 +414,9 @@ void JobService::worker_loop() {
     std::optional<RunRecord> run;
     try {
       run = store_.claim_next_queued();
+      if (run) changed();
     } catch (const std::exception& e) {
-      log_line("conedem serve: claiming a job failed (%lld): %s\n", 0, e.what());
+      std::fprintf(stderr, "conedem serve: claiming a job failed: %s\n", e.what());
     }
     if (!run) {
       // Also wakes periodically: another process may have queued runs in the same store.
@@ -394,6 +435,11 @@ void JobService::worker_loop() {
 void JobService::execute(const RunRecord& run, ActiveJob& job) {
   const std::int64_t id = run.id;
   const std::string type = to_string(run.type);
+  // However the job ends (success, failure, cancel), its final status write makes the list stale.
+  struct ChangedOnExit {
+    JobService& service;
+    ~ChangedOnExit() { service.changed(); }
+  } changed_on_exit{*this};
   if (options_.log) log_line("conedem serve: job %lld (%s) started\n", id, type);
   try {
     const JobRunnerSpec* spec = find_job_runner(type);
@@ -427,6 +473,7 @@ void JobService::execute(const RunRecord& run, ActiveJob& job) {
       shown = std::max(shown, std::clamp(std::isfinite(p.fraction) ? p.fraction : 0.0, 0.0, 1.0));
       try {
         store_.update_progress(id, shown, p.stage.empty() ? p.message : p.stage + ": " + p.message);
+        changed();
       } catch (const ConflictError&) {
         // The run left running meanwhile (cancelled); the solver stops at its next check.
       }
@@ -446,7 +493,7 @@ void JobService::execute(const RunRecord& run, ActiveJob& job) {
     } catch (const std::exception& e) {
       log_line("conedem serve: job %lld: recording the cancellation failed: %s\n", id, e.what());
     }
-    if (options_.log) log_line("conedem serve: job %lld (%s) stopped\n", id, job.by_user ? "cancelled" : "interrupted");
+    if (options_.log) log_line("conedem serve: job %lld %s\n", id, job.by_user ? "cancelled" : "interrupted");
   } catch (const std::exception& e) {
     json error{{"code", "run_failed"}, {"message", e.what()}};
     if (const auto* ce = dynamic_cast<const ConfigError*>(&e)) {

@@ -41,6 +41,8 @@ struct JobServiceOptions {
   std::chrono::milliseconds poll_interval{1000};     // idle workers also look for work this often
   std::string code_version;
   bool log = true;  // one line on stderr per job start and end
+  // A list page is reused for identical queries until this service changes a run, or this old.
+  std::chrono::milliseconds list_snapshot_max_age{1000};
 };
 
 // What a caller gets back for a cancel request.
@@ -76,6 +78,7 @@ class JobService {
   nlohmann::json job_types() const;
 
   RunRecord get(std::int64_t id);
+  // The runs table: records without config and result (see list_snapshot_max_age).
   Page<RunRecord> list(const RunFilter& filter);
   CancelOutcome cancel(std::int64_t id);
   // Removes the run, its artefacts and its work folder. 409 while it runs.
@@ -105,6 +108,14 @@ class JobService {
   void register_artefacts(std::int64_t run_id, const std::string& work_dir);
   std::string work_dir_of(std::int64_t id) const;
   RunRecord require(std::int64_t id);
+  // Called after every write to the runs table: list snapshots taken before it are stale.
+  void changed() noexcept { ++generation_; }
+
+  struct ListSnapshot {
+    Page<RunRecord> page;
+    std::uint64_t generation = 0;
+    std::chrono::steady_clock::time_point taken;
+  };
 
   RunStore& store_;
   JobServiceOptions options_;
@@ -119,6 +130,10 @@ class JobService {
   // Serialises submissions so the queue bound holds under concurrent posts.
   std::mutex submit_mutex_;
   std::vector<std::thread> threads_;
+
+  std::atomic<std::uint64_t> generation_{0};
+  std::mutex list_mutex_;
+  std::map<std::string, ListSnapshot> list_snapshots_;
 };
 
 }  // namespace conedem
