@@ -22,6 +22,9 @@ endif()
 add_compile_options(-Wall -Wextra -Wno-unused-parameter)
 
 find_package(Threads REQUIRED)
+# The solver's sweep runs its partitions on OpenMP threads; without OpenMP they run in turn
+# (same results, one core).
+find_package(OpenMP COMPONENTS CXX)
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(nlohmann_json 3.10 REQUIRED)
 find_package(NLopt REQUIRED)

@@ -1,6 +1,7 @@
 #include "solver/bench.hpp"
 
 #include <sys/resource.h>
+#include <time.h>
 
 #include <chrono>
 #include <cmath>
@@ -78,6 +79,12 @@ std::vector<Site> lattice(size_t n, bool dense) {
 
 }  // namespace
 
+double process_cpu_s() {
+  timespec ts{};
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
+  return ts.tv_sec + 1e-9 * ts.tv_nsec;
+}
+
 double peak_rss_mb() {
   rusage u{};
   getrusage(RUSAGE_SELF, &u);
@@ -112,7 +119,9 @@ BenchResult run_bench(const std::string& problem, size_t n, long long steps, int
   World w = make_bench_world(problem, n, threads);
   w.rebuild_neighbors();
   const auto t1 = std::chrono::steady_clock::now();
+  const double c1 = process_cpu_s();
   w.run(steps);
+  const double c2 = process_cpu_s();
   const auto t2 = std::chrono::steady_clock::now();
   BenchResult r;
   r.problem = problem;
@@ -121,6 +130,7 @@ BenchResult run_bench(const std::string& problem, size_t n, long long steps, int
   r.threads = threads;
   r.setup_s = std::chrono::duration<double>(t1 - t0).count();
   r.loop_s = std::chrono::duration<double>(t2 - t1).count();
+  r.loop_cpu_s = c2 - c1;
   r.particle_steps_per_s = r.loop_s > 0 ? static_cast<double>(n) * steps / r.loop_s : 0.0;
   r.peak_rss_mb = peak_rss_mb();
   r.final_kinetic_j = w.kinetic_energy();

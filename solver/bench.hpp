@@ -12,7 +12,8 @@ struct BenchResult {
   size_t n = 0;
   long long steps = 0;
   int threads = 1;
-  double loop_s = 0.0;  // stepping loop only
+  double loop_s = 0.0;      // stepping loop only (wall clock)
+  double loop_cpu_s = 0.0;  // CPU time of the process (all threads) during the loop
   double particle_steps_per_s = 0.0;
   double peak_rss_mb = 0.0;
   double setup_s = 0.0;
@@ -27,5 +28,6 @@ World make_bench_world(const std::string& problem, size_t n, int threads);
 BenchResult run_bench(const std::string& problem, size_t n, long long steps, int threads,
                       const std::string& dump_path = "");
 double peak_rss_mb();
+double process_cpu_s();  // CPU time of the process so far (all threads)
 
 }  // namespace conedem

@@ -1,5 +1,6 @@
 #include "solver/bonds.hpp"
 
+#include <algorithm>
 #include <cmath>
 
 #include "solver/world.hpp"
@@ -46,57 +47,58 @@ inline void rotate_in_plane(Vec3& v, const Vec3& n, double twist_angle) {
 
 }  // namespace
 
-void World::bond_forces() {
+bool World::bond_one(size_t k, Vec3& f_j, Vec3& t_i, Vec3& t_j) {
   BondList& b = bonds;
+  if (b.state[k] != kBondIntact) return false;
   const double dt = dt_s;
   const double beta = b.moment_factor;
-  for (size_t k = 0; k < b.size(); ++k) {
-    if (b.state[k] != kBondIntact) continue;
-    const int32_t i = b.i[k], j = b.j[k];
-    const Vec3 d = p.pos[j] - p.pos[i];
-    const double dist = d.norm();
-    const Vec3 n = d / dist;
-    const double gap = dist - p.radius[i] - p.radius[j];  // negative when overlapping
-    // The bond acts at the middle of the gap (or overlap) between the two surfaces.
-    const Vec3 arm_i = n * (p.radius[i] + 0.5 * gap);
-    const Vec3 arm_j = -n * (p.radius[j] + 0.5 * gap);
-    const Vec3 vrel = (p.vel[j] + p.angvel[j].cross(arm_j)) - (p.vel[i] + p.angvel[i].cross(arm_i));
-    const double vn = vrel.dot(n);
-    const Vec3 vt = vrel - vn * n;
-    const Vec3 wrel = p.angvel[j] - p.angvel[i];
-    const double w_twist = wrel.dot(n);
-    const Vec3 w_bend = wrel - w_twist * n;
-    const BondLayerProps& pr = b.props[b.layer[k]];
-    const double rb = b.radius[k];
-    const double area = bond_area(rb), inertia = bond_inertia(rb), polar = bond_polar(rb);
-    const double spin = 0.5 * (p.angvel[i] + p.angvel[j]).dot(n) * dt;
+  const int32_t i = b.i[k], j = b.j[k];
+  const Vec3 d = p.pos[j] - p.pos[i];
+  const double dist = d.norm();
+  const Vec3 n = d / dist;
+  const double gap = dist - p.radius[i] - p.radius[j];  // negative when overlapping
+  // The bond acts at the middle of the gap (or overlap) between the two surfaces.
+  const Vec3 arm_i = n * (p.radius[i] + 0.5 * gap);
+  const Vec3 arm_j = -n * (p.radius[j] + 0.5 * gap);
+  const Vec3 vrel = (p.vel[j] + p.angvel[j].cross(arm_j)) - (p.vel[i] + p.angvel[i].cross(arm_i));
+  const double vn = vrel.dot(n);
+  const Vec3 vt = vrel - vn * n;
+  const Vec3 wrel = p.angvel[j] - p.angvel[i];
+  const double w_twist = wrel.dot(n);
+  const Vec3 w_bend = wrel - w_twist * n;
+  const BondLayerProps& pr = b.props[b.layer[k]];
+  const double rb = b.radius[k];
+  const double area = bond_area(rb), inertia = bond_inertia(rb), polar = bond_polar(rb);
+  const double spin = 0.5 * (p.angvel[i] + p.angvel[j]).dot(n) * dt;
 
-    b.fn[k] += pr.kn_pa_m * area * vn * dt;  // separating -> tension
-    rotate_in_plane(b.fs[k], n, spin);
-    b.fs[k] -= pr.ks_pa_m * area * dt * vt;
-    b.mt[k] -= pr.ks_pa_m * polar * w_twist * dt;
-    rotate_in_plane(b.mb[k], n, spin);
-    b.mb[k] -= pr.kn_pa_m * inertia * dt * w_bend;
+  double& fn = b.fn[k];
+  Vec3& fs = b.fs[k];
+  double& mt = b.mt[k];
+  Vec3& mb = b.mb[k];
+  fn += pr.kn_pa_m * area * vn * dt;  // separating -> tension
+  rotate_in_plane(fs, n, spin);
+  fs -= pr.ks_pa_m * area * dt * vt;
+  mt -= pr.ks_pa_m * polar * w_twist * dt;
+  rotate_in_plane(mb, n, spin);
+  mb -= pr.kn_pa_m * inertia * dt * w_bend;
 
-    const double sigma = b.fn[k] / area + beta * b.mb[k].norm() * rb / inertia;
-    const double tau = b.fs[k].norm() / area + beta * std::abs(b.mt[k]) * rb / polar;
-    double tau_c = pr.shear_strength_pa;
-    if (b.mohr_coulomb) tau_c = std::max(0.0, pr.shear_strength_pa - (b.fn[k] / area) * pr.tan_friction);
-    if (sigma >= pr.tensile_strength_pa || tau >= tau_c) {
-      b.state[k] = sigma >= pr.tensile_strength_pa ? kBondBrokenTension : kBondBrokenShear;
-      b.fn[k] = 0.0;
-      b.fs[k].setZero();
-      b.mt[k] = 0.0;
-      b.mb[k].setZero();
-      continue;
-    }
-    const Vec3 f = -b.fn[k] * n + b.fs[k];  // on j
-    const Vec3 m = b.mt[k] * n + b.mb[k];   // on j
-    p.force[j] += f;
-    p.force[i] -= f;
-    p.torque[j] += arm_j.cross(f) + m;
-    p.torque[i] -= arm_i.cross(f) + m;
+  const double sigma = fn / area + beta * mb.norm() * rb / inertia;
+  const double tau = fs.norm() / area + beta * std::abs(mt) * rb / polar;
+  double tau_c = pr.shear_strength_pa;
+  if (b.mohr_coulomb) tau_c = std::max(0.0, pr.shear_strength_pa - (fn / area) * pr.tan_friction);
+  if (sigma >= pr.tensile_strength_pa || tau >= tau_c) {
+    b.state[k] = sigma >= pr.tensile_strength_pa ? kBondBrokenTension : kBondBrokenShear;
+    fn = 0.0;
+    fs.setZero();
+    mt = 0.0;
+    mb.setZero();
+    return false;
   }
+  f_j = -fn * n + fs;          // on j
+  const Vec3 m = mt * n + mb;  // on j
+  t_j = arm_j.cross(f_j) + m;
+  t_i = -(arm_i.cross(f_j) + m);
+  return true;
 }
 
 }  // namespace conedem

@@ -2,7 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
-#include <thread>
+#include <cstring>
 
 namespace conedem {
 
@@ -44,8 +44,8 @@ void CellGrid::bin(const std::vector<Vec3>& pos, double cell_size) {
   }
   for (size_t c = 0; c < n_cells; ++c) cell_start_[c + 1] += cell_start_[c];
   sorted_.resize(n);
-  std::vector<int32_t> fill(cell_start_.begin(), cell_start_.end() - 1);
-  for (size_t i = 0; i < n; ++i) sorted_[fill[cell_of_[i]]++] = static_cast<int32_t>(i);
+  fill_.assign(cell_start_.begin(), cell_start_.end() - 1);
+  for (size_t i = 0; i < n; ++i) sorted_[fill_[cell_of_[i]]++] = static_cast<int32_t>(i);
 }
 
 void CellGrid::build_pairs(const std::vector<Vec3>& pos, const std::vector<double>& radius, double skin,
@@ -60,51 +60,63 @@ void CellGrid::build_pairs(const std::vector<Vec3>& pos, const std::vector<doubl
   // Each worker handles a contiguous range of i and writes its own list; concatenating the
   // lists in range order gives the same sorted result for any thread count.
   const int workers = std::max(1, std::min<int>(n_threads, static_cast<int>(n / 2000) + 1));
-  std::vector<std::vector<int32_t>> part_i(workers), part_j(workers);
+  if (static_cast<int>(parts_.size()) < workers) parts_.resize(workers);
+  const double* r = radius.data();
   auto work = [&](int w) {
     const size_t begin = n * w / workers, end = n * (w + 1) / workers;
-    std::vector<int32_t> cand;
-    auto& pi = part_i[w];
-    auto& pj = part_j[w];
-    pi.reserve((end - begin) * 8);
-    pj.reserve((end - begin) * 8);
+    Part& part = parts_[w];
+    part.i.clear();
+    part.j.clear();
     for (size_t i = begin; i < end; ++i) {
       const int32_t cell = cell_of_[i];
       const int cx = cell % nx_, cy = (cell / nx_) % ny_, cz = cell / (nx_ * ny_);
-      cand.clear();
+      const Vec3 xi = pos[i];
+      const double ri = r[i];
+      part.cand.clear();
       for (int z = std::max(0, cz - 1); z <= std::min(nz_ - 1, cz + 1); ++z)
-        for (int y = std::max(0, cy - 1); y <= std::min(ny_ - 1, cy + 1); ++y)
-          for (int x = std::max(0, cx - 1); x <= std::min(nx_ - 1, cx + 1); ++x) {
-            const int32_t c = (z * ny_ + y) * nx_ + x;
-            for (int32_t k = cell_start_[c]; k < cell_start_[c + 1]; ++k) {
-              const int32_t j = sorted_[k];
-              if (j <= static_cast<int32_t>(i)) continue;
-              const double reach = radius[i] + radius[j] + skin;
-              if ((pos[j] - pos[i]).squaredNorm() < reach * reach) cand.push_back(j);
-            }
+        for (int y = std::max(0, cy - 1); y <= std::min(ny_ - 1, cy + 1); ++y) {
+          const int x_lo = std::max(0, cx - 1), x_hi = std::min(nx_ - 1, cx + 1);
+          // Cells x_lo..x_hi of one row are contiguous in the CSR arrays.
+          const int32_t row = (z * ny_ + y) * nx_;
+          for (int32_t k = cell_start_[row + x_lo]; k < cell_start_[row + x_hi + 1]; ++k) {
+            const int32_t j = sorted_[k];
+            if (j <= static_cast<int32_t>(i)) continue;
+            // Same expressions as brute_force_pairs: the two agree bit for bit.
+            const double reach = ri + r[j] + skin;
+            if ((pos[j] - xi).squaredNorm() < reach * reach) part.cand.push_back(j);
           }
-      std::sort(cand.begin(), cand.end());
-      for (int32_t j : cand) {
-        pi.push_back(static_cast<int32_t>(i));
-        pj.push_back(j);
+        }
+      // Few candidates per particle: insertion sort beats std::sort here.
+      for (size_t a = 1; a < part.cand.size(); ++a) {
+        const int32_t v = part.cand[a];
+        size_t b = a;
+        for (; b > 0 && part.cand[b - 1] > v; --b) part.cand[b] = part.cand[b - 1];
+        part.cand[b] = v;
+      }
+      for (int32_t j : part.cand) {
+        part.i.push_back(static_cast<int32_t>(i));
+        part.j.push_back(j);
       }
     }
   };
   if (workers == 1) {
     work(0);
   } else {
-    std::vector<std::thread> pool;
-    for (int w = 1; w < workers; ++w) pool.emplace_back(work, w);
-    work(0);
-    for (auto& t : pool) t.join();
+#pragma omp parallel for num_threads(workers) schedule(static, 1)
+    for (int w = 0; w < workers; ++w) work(w);
   }
   size_t total = 0;
-  for (auto& p : part_i) total += p.size();
-  out_i.reserve(total);
-  out_j.reserve(total);
+  for (int w = 0; w < workers; ++w) total += parts_[w].i.size();
+  out_i.resize(total);
+  out_j.resize(total);
+  size_t at = 0;
   for (int w = 0; w < workers; ++w) {
-    out_i.insert(out_i.end(), part_i[w].begin(), part_i[w].end());
-    out_j.insert(out_j.end(), part_j[w].begin(), part_j[w].end());
+    const size_t m = parts_[w].i.size();
+    if (m) {
+      std::memcpy(out_i.data() + at, parts_[w].i.data(), m * sizeof(int32_t));
+      std::memcpy(out_j.data() + at, parts_[w].j.data(), m * sizeof(int32_t));
+    }
+    at += m;
   }
 }
 

@@ -28,6 +28,12 @@ class CellGrid {
   std::vector<int32_t> cell_start_;  // CSR: particles of cell c are sorted_[cell_start_[c] .. +1)
   std::vector<int32_t> sorted_;
   std::vector<int32_t> cell_of_;
+  // Scratch kept between builds so that a rebuild does not allocate once the sizes settle.
+  std::vector<int32_t> fill_;
+  struct Part {
+    std::vector<int32_t> i, j, cand;
+  };
+  std::vector<Part> parts_;
 };
 
 // Brute-force reference used by the tests: all pairs closer than r_i + r_j + skin.

@@ -8,6 +8,10 @@
 #include <ostream>
 #include <stdexcept>
 
+#ifdef _OPENMP
+#include <omp.h>
+#endif
+
 namespace conedem {
 
 static_assert(sizeof(Vec3) == 3 * sizeof(double), "Vec3 must be three packed doubles");
@@ -31,20 +35,134 @@ inline void rotate_shear(Vec3& fs, const Vec3& n, double twist_angle) {
   if (new2 > 0.0) fs *= std::sqrt(mag2 / new2);
 }
 
-// Carry the history of pairs present in both the old and the new sorted lists.
-template <class Key>
-void merge_history(const std::vector<Key>& old_keys, const std::vector<Vec3>& old_shear,
-                   const std::vector<Key>& new_keys, std::vector<Vec3>& new_shear) {
-  new_shear.assign(new_keys.size(), Vec3::Zero());
-  size_t a = 0;
-  for (size_t b = 0; b < new_keys.size() && a < old_keys.size(); ++b) {
-    while (a < old_keys.size() && old_keys[a] < new_keys[b]) ++a;
-    if (a < old_keys.size() && old_keys[a] == new_keys[b]) new_shear[b] = old_shear[a];
-  }
-}
-
 inline uint64_t pair_key(int32_t i, int32_t j) {
   return (static_cast<uint64_t>(static_cast<uint32_t>(i)) << 32) | static_cast<uint32_t>(j);
+}
+
+#ifndef CONEDEM_PAIR_LAW_CLONES
+#define CONEDEM_PAIR_LAW_CLONES __attribute__((noinline, target_clones("default", "avx2", "avx512f")))
+#endif
+
+// The linear contact law on a batch of touching pairs, structure of arrays: the loops have no
+// gathers, no scatters and no branches (both sides of every condition are computed and one is
+// selected), so they vectorise; the law is cut into several short loops so that many pairs' long
+// divide and square-root chains are in flight at once. Every lane performs the same IEEE
+// operations in the same order as the scalar law (Eigen's squaredNorm, dot and cross orders), so
+// the results are bit for bit those of one pair at a time.
+template <bool kNormalDash, bool kShearDash>
+CONEDEM_PAIR_LAW_CLONES void pair_law(PairBatch& b, int m, double dt) {
+  // Geometry: unit normal (into dx, dy, dz) and overlap.
+#pragma omp simd
+  for (int q = 0; q < m; ++q) {
+    const double dx = b.dx[q], dy = b.dy[q], dz = b.dz[q];
+    const double dist = std::sqrt((dx * dx + dy * dy) + dz * dz);
+    b.dx[q] = dx / dist;
+    b.dy[q] = dy / dist;
+    b.dz[q] = dz / dist;
+    b.ov[q] = (b.ri[q] + b.rj[q]) - dist;
+  }
+  // Relative velocity at the contact point (the middle of the overlap: a rigid motion of the pair
+  // gives zero there), normal force, and the stored shear force turned with the contact plane
+  // (rotate_shear) up to its rescaling.
+#pragma omp simd
+  for (int q = 0; q < m; ++q) {
+    const double nx = b.dx[q], ny = b.dy[q], nz = b.dz[q];
+    const double overlap = b.ov[q];
+    const double si = b.ri[q] - 0.5 * overlap, sj = b.rj[q] - 0.5 * overlap;
+    const double aix = nx * si, aiy = ny * si, aiz = nz * si;
+    const double ajx = -nx * sj, ajy = -ny * sj, ajz = -nz * sj;
+    const double wix = b.wix[q], wiy = b.wiy[q], wiz = b.wiz[q];
+    const double wjx = b.wjx[q], wjy = b.wjy[q], wjz = b.wjz[q];
+    // v_rel = (v_j + w_j x arm_j) - (v_i + w_i x arm_i)
+    const double vrx = (b.vjx[q] + (wjy * ajz - wjz * ajy)) - (b.vix[q] + (wiy * aiz - wiz * aiy));
+    const double vry = (b.vjy[q] + (wjz * ajx - wjx * ajz)) - (b.viy[q] + (wiz * aix - wix * aiz));
+    const double vrz = (b.vjz[q] + (wjx * ajy - wjy * ajx)) - (b.viz[q] + (wix * aiy - wiy * aix));
+    const double vn = (vrx * nx + vry * ny) + vrz * nz;
+    b.vtx[q] = vrx - vn * nx;
+    b.vty[q] = vry - vn * ny;
+    b.vtz[q] = vrz - vn * nz;
+    // Normal part: linear spring (never tensile) + optional dashpot.
+    double fn = b.kn[q] * overlap;
+    if constexpr (kNormalDash) fn -= b.cn[q] * vn;
+    b.fn[q] = fn;
+    const double fsx = b.sx[q], fsy = b.sy[q], fsz = b.sz[q];
+    const double twist = 0.5 * (((wix + wjx) * nx + (wiy + wjy) * ny) + (wiz + wjz) * nz) * dt;
+    b.mag2[q] = (fsx * fsx + fsy * fsy) + fsz * fsz;
+    double rx = fsx + twist * (ny * fsz - nz * fsy);
+    double ry = fsy + twist * (nz * fsx - nx * fsz);
+    double rz = fsz + twist * (nx * fsy - ny * fsx);
+    const double along = (rx * nx + ry * ny) + rz * nz;
+    rx = rx - along * nx;
+    ry = ry - along * ny;
+    rz = rz - along * nz;
+    b.rx[q] = rx;
+    b.ry[q] = ry;
+    b.rz[q] = rz;
+    b.new2[q] = (rx * rx + ry * ry) + rz * rz;
+  }
+  // Rescale to the old magnitude, add the incremental spring.
+#pragma omp simd
+  for (int q = 0; q < m; ++q) {
+    const double mag2 = b.mag2[q], new2 = b.new2[q];
+    const double keep = std::sqrt(mag2 / new2);
+    const bool rescale = new2 > 0.0, rotate = mag2 != 0.0;
+    const double rx = b.rx[q], ry = b.ry[q], rz = b.rz[q];
+    const double kx = rx * keep, ky = ry * keep, kz = rz * keep;
+    double gx = rotate ? (rescale ? kx : rx) : b.sx[q];
+    double gy = rotate ? (rescale ? ky : ry) : b.sy[q];
+    double gz = rotate ? (rescale ? kz : rz) : b.sz[q];
+    const double ksdt = b.ks[q] * dt;
+    gx = gx - ksdt * b.vtx[q];
+    gy = gy - ksdt * b.vty[q];
+    gz = gz - ksdt * b.vtz[q];
+    b.sx[q] = gx;
+    b.sy[q] = gy;
+    b.sz[q] = gz;
+  }
+  // Coulomb slip and the contact force.
+#pragma omp simd
+  for (int q = 0; q < m; ++q) {
+    double gx = b.sx[q], gy = b.sy[q], gz = b.sz[q];
+    const double fn = b.fn[q];
+    const double fs_max = b.mu[q] * std::abs(fn);
+    const double fs2 = (gx * gx + gy * gy) + gz * gz;
+    const bool slipping = fs2 > fs_max * fs_max;
+    const double cut = fs_max / std::sqrt(fs2);
+    const double cx = gx * cut, cy = gy * cut, cz = gz * cut;
+    gx = slipping ? cx : gx;
+    gy = slipping ? cy : gy;
+    gz = slipping ? cz : gz;
+    b.sx[q] = gx;
+    b.sy[q] = gy;
+    b.sz[q] = gz;
+    double fx = fn * b.dx[q] + gx, fy = fn * b.dy[q] + gy, fz = fn * b.dz[q] + gz;
+    if constexpr (kShearDash) {
+      const double cs = b.cs[q];
+      const double ex = fx - cs * b.vtx[q], ey = fy - cs * b.vty[q], ez = fz - cs * b.vtz[q];
+      fx = slipping ? fx : ex;
+      fy = slipping ? fy : ey;
+      fz = slipping ? fz : ez;
+    }
+    b.fx[q] = fx;
+    b.fy[q] = fy;
+    b.fz[q] = fz;
+  }
+  // Torques: arm_i x f on i (subtracted), arm_j x f on j.
+#pragma omp simd
+  for (int q = 0; q < m; ++q) {
+    const double nx = b.dx[q], ny = b.dy[q], nz = b.dz[q];
+    const double overlap = b.ov[q];
+    const double si = b.ri[q] - 0.5 * overlap, sj = b.rj[q] - 0.5 * overlap;
+    const double aix = nx * si, aiy = ny * si, aiz = nz * si;
+    const double ajx = -nx * sj, ajy = -ny * sj, ajz = -nz * sj;
+    const double fx = b.fx[q], fy = b.fy[q], fz = b.fz[q];
+    b.tix[q] = aiy * fz - aiz * fy;
+    b.tiy[q] = aiz * fx - aix * fz;
+    b.tiz[q] = aix * fy - aiy * fx;
+    b.tjx[q] = ajy * fz - ajz * fy;
+    b.tjy[q] = ajz * fx - ajx * fz;
+    b.tjz[q] = ajx * fy - ajy * fx;
+  }
 }
 
 }  // namespace
@@ -71,10 +189,12 @@ int World::add_wall(const Wall& w) {
 
 void World::invalidate() {
   need_rebuild_ = true;
+  need_plan_ = true;
   pair_props_.clear();
 }
 
 void World::refresh_props() {
+  need_plan_ = true;  // the batches may hold the pair properties
   n_materials_ = materials.size();
   pair_props_.assign(n_materials_ * n_materials_, PairProps{});
   for (size_t a = 0; a < n_materials_; ++a)
@@ -93,205 +213,512 @@ void World::check_cancel() const {
 
 void World::rebuild_neighbors() {
   if (pair_props_.empty() || n_materials_ != materials.size()) refresh_props();
-  // Pairs: build the new sorted list, then carry history from the old one.
+  // Pairs: build the new sorted list, then carry history from the old one (both sorted by (i, j)).
   grid_.build_pairs(p.pos, p.radius, params.skin_m, new_i_, new_j_, params.threads);
-  std::vector<uint64_t> old_keys(contacts.size()), new_keys(new_i_.size());
-  for (size_t k = 0; k < contacts.size(); ++k) old_keys[k] = pair_key(contacts.i[k], contacts.j[k]);
-  for (size_t k = 0; k < new_i_.size(); ++k) new_keys[k] = pair_key(new_i_[k], new_j_[k]);
-  std::vector<Vec3> new_shear;
-  merge_history(old_keys, contacts.shear, new_keys, new_shear);
+  const size_t n_new = new_i_.size(), n_old = contacts.size();
+  new_shear_.resize(n_new);
+  size_t a = 0;
+  for (size_t b = 0; b < n_new; ++b) {
+    const uint64_t key = pair_key(new_i_[b], new_j_[b]);
+    while (a < n_old && pair_key(contacts.i[a], contacts.j[a]) < key) ++a;
+    new_shear_[b] = (a < n_old && pair_key(contacts.i[a], contacts.j[a]) == key) ? contacts.shear[a] : Vec3::Zero();
+  }
   contacts.i.swap(new_i_);
   contacts.j.swap(new_j_);
-  contacts.shear.swap(new_shear);
-  ref_pos_ = p.pos;
+  contacts.shear.swap(new_shear_);
+  ref_pos_.assign(p.pos.begin(), p.pos.end());
   max_disp2_ = 0.0;
   rebuild_wall_candidates();
   need_rebuild_ = false;
+  bounds_valid_ = false;
+  need_plan_ = true;
   ++n_rebuilds_;
 }
 
 void World::rebuild_wall_candidates() {
-  std::vector<uint64_t> old_keys(wall_contacts.size());
-  for (size_t k = 0; k < wall_contacts.size(); ++k)
-    old_keys[k] = pair_key(wall_contacts.wall[k], wall_contacts.particle[k]);
-  std::vector<int32_t> nw, np;
-  for (size_t w = 0; w < walls.size(); ++w) {
-    if (!walls[w].active) continue;
-    for (size_t i = 0; i < p.size(); ++i) {
-      double gap;
-      Vec3 n, cp;
-      if (wall_geometry(walls[w], p.pos[i], gap, n, cp) && gap - p.radius[i] < params.skin_m) {
-        nw.push_back(static_cast<int32_t>(w));
-        np.push_back(static_cast<int32_t>(i));
+  // Candidates in (particle, wall) order, built in particle chunks (in parallel) and
+  // concatenated in chunk order: the same list for any thread count.
+  const size_t n = p.size();
+  const int chunks = std::max(1, std::min<int>(params.threads, static_cast<int>(n / 2000) + 1));
+  if (static_cast<int>(wall_parts_.size()) < chunks) wall_parts_.resize(chunks);
+  auto work = [&](int c) {
+    std::vector<int32_t>& out = wall_parts_[c];
+    out.clear();
+    const size_t begin = n * c / chunks, end = n * (c + 1) / chunks;
+    for (size_t i = begin; i < end; ++i)
+      for (size_t w = 0; w < walls.size(); ++w) {
+        if (!walls[w].active) continue;
+        double gap;
+        Vec3 nrm, cp;
+        if (wall_geometry(walls[w], p.pos[i], gap, nrm, cp) && gap - p.radius[i] < params.skin_m) {
+          out.push_back(static_cast<int32_t>(i));
+          out.push_back(static_cast<int32_t>(w));
+        }
       }
-    }
+  };
+  if (chunks == 1) {
+    work(0);
+  } else {
+#pragma omp parallel for num_threads(chunks) schedule(static, 1)
+    for (int c = 0; c < chunks; ++c) work(c);
   }
-  std::vector<uint64_t> new_keys(nw.size());
-  for (size_t k = 0; k < nw.size(); ++k) new_keys[k] = pair_key(nw[k], np[k]);
-  std::vector<Vec3> new_shear;
-  merge_history(old_keys, wall_contacts.shear, new_keys, new_shear);
-  wall_contacts.wall.swap(nw);
-  wall_contacts.particle.swap(np);
-  wall_contacts.shear.swap(new_shear);
+  new_particle_.clear();
+  new_wall_.clear();
+  for (int c = 0; c < chunks; ++c)
+    for (size_t q = 0; q < wall_parts_[c].size(); q += 2) {
+      new_particle_.push_back(wall_parts_[c][q]);
+      new_wall_.push_back(wall_parts_[c][q + 1]);
+    }
+  const size_t n_new = new_particle_.size(), n_old = wall_contacts.size();
+  new_shear_.resize(n_new);
+  size_t a = 0;
+  for (size_t b = 0; b < n_new; ++b) {
+    const uint64_t key = pair_key(new_particle_[b], new_wall_[b]);
+    while (a < n_old && pair_key(wall_contacts.particle[a], wall_contacts.wall[a]) < key) ++a;
+    new_shear_[b] = (a < n_old && pair_key(wall_contacts.particle[a], wall_contacts.wall[a]) == key)
+                        ? wall_contacts.shear[a]
+                        : Vec3::Zero();
+  }
+  wall_contacts.particle.swap(new_particle_);
+  wall_contacts.wall.swap(new_wall_);
+  wall_contacts.shear.swap(new_shear_);
   wall_ref_origin_.resize(walls.size());
   for (size_t w = 0; w < walls.size(); ++w) wall_ref_origin_[w] = walls[w].origin;
+  need_plan_ = true;
 }
 
-template <bool kDashpot>
-void World::particle_forces() {
-  const size_t nc = contacts.size();
+// ---------------------------------------------------------------- partitions of the sweep
+
+void World::plan() {
+  const int32_t n = static_cast<int32_t>(p.size());
+  const int T = std::max(1, params.threads);
+  const size_t nc = contacts.size(), nb = bonds.size();
+  // CSR of the pair list by i; the flags say which stored shear forces may be non-zero.
+  c_first_.assign(static_cast<size_t>(n) + 1, 0);
+  for (size_t k = 0; k < nc; ++k) ++c_first_[contacts.i[k] + 1];
+  for (int32_t i = 0; i < n; ++i) c_first_[i + 1] += c_first_[i];
+  c_flag_.resize(nc);
+  for (size_t k = 0; k < nc; ++k) c_flag_[k] = !contacts.shear[k].isZero(0.0);
+  // Bonds of each particle (either end) in bond order: the sweep adds their forces in that order.
+  b_first_.assign(static_cast<size_t>(n) + 1, 0);
+  for (size_t k = 0; k < nb; ++k) {
+    ++b_first_[bonds.i[k] + 1];
+    ++b_first_[bonds.j[k] + 1];
+  }
+  for (int32_t i = 0; i < n; ++i) b_first_[i + 1] += b_first_[i];
+  bond_of_.resize(2 * nb);
+  fill_.assign(b_first_.begin(), b_first_.end() - 1);
+  for (size_t k = 0; k < nb; ++k) {
+    // Entry 2k: the particle is the bond's i; 2k + 1: its j.
+    bond_of_[fill_[bonds.i[k]]++] = static_cast<uint32_t>(2 * k);
+    bond_of_[fill_[bonds.j[k]]++] = static_cast<uint32_t>(2 * k + 1);
+  }
+  bond_out_.resize(9 * nb);
+  planned_bonds_ = nb;
+
+  bool bounds_ok = bounds_valid_ && part_bounds_.size() == static_cast<size_t>(T) + 1 && part_bounds_[0] == 0 &&
+                   part_bounds_.back() == n;
+  for (int t = 0; bounds_ok && t < T; ++t) bounds_ok = part_bounds_[t] <= part_bounds_[t + 1];
+  if (!bounds_ok) {
+    // Balance the estimated work: per particle the integration, per candidate pair the distance
+    // test, per touching pair the contact law, per bond and wall contact their laws (relative
+    // costs measured on the benchmark problems). Depends on the state only.
+    part_bounds_.assign(static_cast<size_t>(T) + 1, n);
+    part_bounds_[0] = 0;
+    if (T > 1) {
+      weight_.assign(n, 3.0);
+      for (int32_t i = 0; i < n; ++i) {
+        const Vec3 xi = p.pos[i];
+        const double ri = p.radius[i];
+        double w = 0.0;
+        for (int32_t k = c_first_[i]; k < c_first_[i + 1]; ++k) {
+          const int32_t j = contacts.j[k];
+          const double rs = ri + p.radius[j];
+          w += (p.pos[j] - xi).squaredNorm() < rs * rs ? 8.0 : 1.0;
+        }
+        weight_[i] += w + 7.0 * (b_first_[i + 1] - b_first_[i]);
+      }
+      for (size_t k = 0; k < wall_contacts.size(); ++k) weight_[wall_contacts.particle[k]] += 4.0;
+      double total = 0.0;
+      for (int32_t i = 0; i < n; ++i) total += weight_[i];
+      double acc = 0.0;
+      int t = 1;
+      for (int32_t i = 0; i < n && t < T; ++i) {
+        acc += weight_[i];
+        while (t < T && acc >= total * t / T) part_bounds_[t++] = i + 1;
+      }
+      for (int s = 1; s <= T; ++s) part_bounds_[s] = std::max(part_bounds_[s], part_bounds_[s - 1]);
+    }
+    bounds_valid_ = true;
+  }
+  parts_.resize(T);
+  scratch_.resize(T);
+  uniform_material_ = n > 0 && std::all_of(p.material.begin(), p.material.end(),
+                                           [&](uint16_t m) { return m == p.material[0]; });
+  int32_t defer = -1;
+  for (int t = 0; t < T; ++t) {
+    PartitionPlan& pl = parts_[t];
+    pl.begin = part_bounds_[t];
+    pl.end = part_bounds_[t + 1];
+    pl.hi = pl.end - 1;
+    for (int32_t i = pl.begin; i < pl.end; ++i)
+      if (c_first_[i + 1] > c_first_[i]) pl.hi = std::max(pl.hi, contacts.j[c_first_[i + 1] - 1]);
+    pl.defer_hi = std::min(defer, pl.end - 1);
+    defer = std::max(defer, pl.hi);
+    PartitionScratch& sc = scratch_[t];
+    sc.spill.assign(6 * static_cast<size_t>(pl.hi - pl.end + 1), 0.0);
+    size_t max_block_pairs = 0;
+    for (int32_t i0 = pl.begin; i0 < pl.end; i0 += kBlock) {
+      const int32_t i1 = std::min(pl.end, i0 + kBlock);
+      max_block_pairs = std::max<size_t>(max_block_pairs, c_first_[i1] - c_first_[i0]);
+    }
+    if (sc.touch_k.size() < max_block_pairs) {
+      sc.touch_k.resize(max_block_pairs);
+      sc.touch_i.resize(max_block_pairs);
+      sc.sep_k.resize(max_block_pairs);
+    }
+    if (uniform_material_) {
+      // One material: its pair properties stay in the batch (the gather skips them).
+      const PairProps& pp = pair_props_[p.material[0] * n_materials_ + p.material[0]];
+      PairBatch& pb = sc.batch[0];
+  int32_t* const touch_k = sc.touch_k.data();
+  int32_t* const touch_i = sc.touch_i.data();
+  int32_t* const sep_k = sc.sep_k.data();
+      std::fill(pb.kn, pb.kn + PairBatch::kSize, pp.kn);
+      std::fill(pb.ks, pb.ks + PairBatch::kSize, pp.ks);
+      std::fill(pb.mu, pb.mu + PairBatch::kSize, pp.mu);
+    }
+    sc.wall_force.resize(walls.size());
+    sc.wall_contacts.resize(walls.size());
+  }
+  plan_walls();
+  need_plan_ = false;
+}
+
+void World::plan_walls() {
+  const auto& wp = wall_contacts.particle;
+  for (auto& pl : parts_) {
+    pl.wall_begin = std::lower_bound(wp.begin(), wp.end(), pl.begin) - wp.begin();
+    pl.wall_end = std::lower_bound(wp.begin(), wp.end(), pl.end) - wp.begin();
+  }
+  for (auto& sc : scratch_) {
+    sc.wall_force.resize(walls.size());
+    sc.wall_contacts.resize(walls.size());
+  }
+}
+
+namespace {
+
+// Force and torque on particle j, written by the partition that owns it or spilled into the
+// partition's buffer (added by the owner after the barrier).
+struct Sink {
+  Vec3* force;
+  Vec3* torque;
+  double* spill;
+  int32_t end;
+  inline void add(int32_t j, const Vec3& f, const Vec3& t) const {
+    if (j < end) {
+      force[j] += f;
+      torque[j] += t;
+    } else {
+      double* s = spill + 6 * static_cast<size_t>(j - end);
+      s[0] += f.x();
+      s[1] += f.y();
+      s[2] += f.z();
+      s[3] += t.x();
+      s[4] += t.y();
+      s[5] += t.z();
+    }
+  }
+};
+
+}  // namespace
+
+template <bool kNormalDash, bool kShearDash>
+void World::sweep_partition(int t) {
+  const PartitionPlan& pl = parts_[t];
+  PartitionScratch& sc = scratch_[t];
+  std::fill(sc.spill.begin(), sc.spill.end(), 0.0);
+  std::fill(sc.wall_force.begin(), sc.wall_force.end(), Vec3::Zero());
+  std::fill(sc.wall_contacts.begin(), sc.wall_contacts.end(), 0);
+  sc.max_disp2 = 0.0;
+
+  Vec3* const force = p.force.data();
+  Vec3* const torque = p.torque.data();
+  const Vec3* const pos = p.pos.data();
+  const Vec3* const vel = p.vel.data();
+  const Vec3* const angvel = p.angvel.data();
+  const double* const radius = p.radius.data();
+  const uint16_t* const material = p.material.data();
+  const int32_t* const cj = contacts.j.data();
+  Vec3* const shear = contacts.shear.data();
+  uint8_t* const flag = c_flag_.data();
+  const Sink sink{force, torque, sc.spill.data(), pl.end};
+  PairBatch& pb = sc.batch[0];
+  int32_t* const touch_k = sc.touch_k.data();
+  int32_t* const touch_i = sc.touch_i.data();
+  int32_t* const sep_k = sc.sep_k.data();
+
   const double dt = dt_s;
   const double zeta_n = params.damping_normal_ratio, zeta_s = params.damping_shear_ratio;
-  const double cn_abs = params.dashpot_normal_pp_n_s_m;
-  for (size_t k = 0; k < nc; ++k) {
-    const int32_t i = contacts.i[k], j = contacts.j[k];
-    const Vec3 d = p.pos[j] - p.pos[i];
-    const double rsum = p.radius[i] + p.radius[j];
-    const double dist2 = d.squaredNorm();
-    if (dist2 >= rsum * rsum) {
-      contacts.shear[k].setZero();  // separated: the contact and its history end
-      continue;
-    }
-    const double dist = std::sqrt(dist2);
-    const Vec3 n = d / dist;
-    const double overlap = rsum - dist;
-    const PairProps& pp = props(p.material[i], p.material[j]);
-    // Contact point in the middle of the overlap: a rigid motion of the pair gives zero relative
-    // velocity there.
-    const Vec3 arm_i = n * (p.radius[i] - 0.5 * overlap);
-    const Vec3 arm_j = -n * (p.radius[j] - 0.5 * overlap);
-    const Vec3 vrel = (p.vel[j] + p.angvel[j].cross(arm_j)) - (p.vel[i] + p.angvel[i].cross(arm_i));
-    const double vn = vrel.dot(n);
-    const Vec3 vt = vrel - vn * n;
+  const double cn_pp = params.dashpot_normal_pp_n_s_m, cn_pw = params.dashpot_normal_pw_n_s_m;
 
-    // Normal part: linear spring (never tensile) + optional dashpot.
-    double fn = pp.kn * overlap;
-    double cn = 0.0, cs = 0.0;
-    if constexpr (kDashpot) {
-      const double m_eff = 1.0 / (p.inv_mass[i] + p.inv_mass[j]);
-      cn = cn_abs > 0.0 ? cn_abs : 2.0 * zeta_n * std::sqrt(m_eff * pp.kn);
-      cs = 2.0 * zeta_s * std::sqrt(m_eff * pp.ks);
-      fn -= cn * vn;
+  int32_t zeroed = pl.begin;  // force and torque of owned particles below this are initialised
+  size_t wp = pl.wall_begin;
+  for (int32_t i0 = pl.begin; i0 < pl.end;) {
+    const int32_t i1 = std::min(pl.end, i0 + kBlock);
+    // Forces of owned particles that this block writes to start from zero.
+    int32_t lim = i1 - 1;  // largest particle index this block writes to
+    for (int32_t i = i0; i < i1; ++i)
+      if (c_first_[i + 1] > c_first_[i]) lim = std::max(lim, cj[c_first_[i + 1] - 1]);
+    for (const int32_t z = std::min(lim, pl.end - 1); zeroed <= z; ++zeroed) {
+      force[zeroed].setZero();
+      torque[zeroed].setZero();
     }
-    // Tangential part: incremental spring, rotated with the contact plane, Coulomb slip.
-    Vec3 fs = contacts.shear[k];
-    rotate_shear(fs, n, 0.5 * (p.angvel[i] + p.angvel[j]).dot(n) * dt);
-    fs -= pp.ks * dt * vt;
-    const double fs_max = pp.mu * std::abs(fn);
-    const double fs2 = fs.squaredNorm();
-    bool slipping = false;
-    if (fs2 > fs_max * fs_max) {
-      fs *= fs_max / std::sqrt(fs2);
-      slipping = true;
+    // Which candidate pairs touch (branch-free compaction); a separated pair loses its history.
+    int m = 0, n_sep = 0;
+    for (int32_t i = i0; i < i1; ++i) {
+      const Vec3 xi = pos[i];
+      const double ri = radius[i];
+      for (int32_t k = c_first_[i], k1 = c_first_[i + 1]; k < k1; ++k) {
+        const int32_t j = cj[k];
+        const double rsum = ri + radius[j];
+        const int touching = (pos[j] - xi).squaredNorm() < rsum * rsum;
+        touch_k[m] = k;
+        touch_i[m] = i;
+        m += touching;
+        sep_k[n_sep] = k;
+        n_sep += flag[k] & (touching ^ 1);
+        flag[k] = static_cast<uint8_t>(touching);
+      }
     }
-    contacts.shear[k] = fs;
-    Vec3 f = fn * n + fs;
-    if constexpr (kDashpot) {
-      if (!slipping) f -= cs * vt;
+    for (int q = 0; q < n_sep; ++q) shear[sep_k[q]].setZero();
+    // The contact law on the touching pairs, in batches: gather, law, scatter in list order, so
+    // every particle receives its forces in the same order as one pair at a time.
+    for (int q0 = 0; q0 < m; q0 += PairBatch::kSize) {
+      const int nq = std::min(PairBatch::kSize, m - q0);
+      const int32_t* const bk = touch_k + q0;
+      const int32_t* const bi = touch_i + q0;
+      for (int q = 0; q < nq; ++q) {
+        const int32_t k = bk[q], i = bi[q], j = cj[k];
+        const Vec3 &xi = pos[i], &xj = pos[j];
+        pb.dx[q] = xj.x() - xi.x();
+        pb.dy[q] = xj.y() - xi.y();
+        pb.dz[q] = xj.z() - xi.z();
+        pb.ri[q] = radius[i];
+        pb.rj[q] = radius[j];
+        pb.vix[q] = vel[i].x(), pb.viy[q] = vel[i].y(), pb.viz[q] = vel[i].z();
+        pb.vjx[q] = vel[j].x(), pb.vjy[q] = vel[j].y(), pb.vjz[q] = vel[j].z();
+        pb.wix[q] = angvel[i].x(), pb.wiy[q] = angvel[i].y(), pb.wiz[q] = angvel[i].z();
+        pb.wjx[q] = angvel[j].x(), pb.wjy[q] = angvel[j].y(), pb.wjz[q] = angvel[j].z();
+        pb.sx[q] = shear[k].x(), pb.sy[q] = shear[k].y(), pb.sz[q] = shear[k].z();
+      }
+      if (!uniform_material_)
+        for (int q = 0; q < nq; ++q) {
+          const PairProps& pp = pair_props_[material[bi[q]] * n_materials_ + material[cj[bk[q]]]];
+          pb.kn[q] = pp.kn;
+          pb.ks[q] = pp.ks;
+          pb.mu[q] = pp.mu;
+        }
+      if constexpr (kNormalDash || kShearDash) {
+        const bool need_meff = kShearDash || !(cn_pp > 0.0);
+        for (int q = 0; q < nq; ++q) {
+          const int32_t i = bi[q], j = cj[bk[q]];
+          const double m_eff = need_meff ? 1.0 / (p.inv_mass[i] + p.inv_mass[j]) : 0.0;
+          if constexpr (kNormalDash) pb.cn[q] = cn_pp > 0.0 ? cn_pp : 2.0 * zeta_n * std::sqrt(m_eff * pb.kn[q]);
+          if constexpr (kShearDash) pb.cs[q] = 2.0 * zeta_s * std::sqrt(m_eff * pb.ks[q]);
+        }
+      }
+      pair_law<kNormalDash, kShearDash>(pb, nq, dt);
+      for (int q = 0; q < nq; ++q) {
+        const int32_t k = bk[q], i = bi[q], j = cj[k];
+        shear[k] = Vec3(pb.sx[q], pb.sy[q], pb.sz[q]);
+        const Vec3 f(pb.fx[q], pb.fy[q], pb.fz[q]);
+        force[i] -= f;
+        torque[i] -= Vec3(pb.tix[q], pb.tiy[q], pb.tiz[q]);
+        sink.add(j, f, Vec3(pb.tjx[q], pb.tjy[q], pb.tjz[q]));
+      }
     }
-    p.force[j] += f;
-    p.force[i] -= f;
-    p.torque[j] += arm_j.cross(f);
-    p.torque[i] -= arm_i.cross(f);
+
+    // Walls touching the block's particles (always owned).
+    for (; wp < pl.wall_end && wall_contacts.particle[wp] < i1; ++wp) {
+      const int32_t wi = wall_contacts.wall[wp];
+      const Wall& w = walls[wi];
+      const int32_t i = wall_contacts.particle[wp];
+      double gap;
+      Vec3 n, cp;
+      if (!w.active || !wall_geometry(w, pos[i], gap, n, cp) || gap >= radius[i]) {
+        wall_contacts.shear[wp].setZero();
+        continue;
+      }
+      const double overlap = radius[i] - gap;
+      const PairProps& pp = pair_props_[material[i] * n_materials_ + w.material];
+      const Vec3 arm = -n * (radius[i] - 0.5 * overlap);
+      const Vec3 vrel = vel[i] + angvel[i].cross(arm) - w.velocity;  // particle relative to wall
+      const double vn = vrel.dot(n);
+      const Vec3 vt = vrel - vn * n;
+      double fn = pp.kn * overlap;
+      double cs = 0.0;
+      if constexpr (kNormalDash || kShearDash) {
+        const double m_eff = p.mass[i];
+        if constexpr (kNormalDash) fn -= (cn_pw > 0.0 ? cn_pw : 2.0 * zeta_n * std::sqrt(m_eff * pp.kn)) * vn;
+        if constexpr (kShearDash) cs = 2.0 * zeta_s * std::sqrt(m_eff * pp.ks);
+      }
+      Vec3 fs = wall_contacts.shear[wp];
+      rotate_shear(fs, n, angvel[i].dot(n) * 0.5 * dt);
+      fs -= pp.ks * dt * vt;
+      const double fs_max = pp.mu * std::abs(fn);
+      const double fs2 = fs.squaredNorm();
+      bool slipping = false;
+      if (fs2 > fs_max * fs_max) {
+        fs *= fs_max / std::sqrt(fs2);
+        slipping = true;
+      }
+      wall_contacts.shear[wp] = fs;
+      Vec3 f = fn * n + fs;
+      if constexpr (kShearDash) {
+        if (!slipping) f -= cs * vt;
+      }
+      (void)slipping;
+      force[i] += f;
+      torque[i] += arm.cross(f);
+      sc.wall_force[wi] -= f;
+      ++sc.wall_contacts[wi];
+    }
+
+    // Every force on the block's particles is known, except on those that earlier partitions
+    // also write to: integrate the others now.
+    integrate_range(t, std::max(i0, pl.defer_hi + 1), i1, false);
+    i0 = i1;
+  }
+  for (const int32_t z = pl.end - 1; zeroed <= z; ++zeroed) {  // only for an empty range
+    force[zeroed].setZero();
+    torque[zeroed].setZero();
   }
 }
 
-template <bool kDashpot>
-void World::wall_forces() {
-  const double dt = dt_s;
-  const double zeta_n = params.damping_normal_ratio, zeta_s = params.damping_shear_ratio;
-  const double cn_abs = params.dashpot_normal_pw_n_s_m;
-  for (size_t k = 0; k < wall_contacts.size(); ++k) {
-    Wall& w = walls[wall_contacts.wall[k]];
-    const int32_t i = wall_contacts.particle[k];
-    double gap;
-    Vec3 n, cp;
-    if (!w.active || !wall_geometry(w, p.pos[i], gap, n, cp) || gap >= p.radius[i]) {
-      wall_contacts.shear[k].setZero();
-      continue;
-    }
-    const double overlap = p.radius[i] - gap;
-    const PairProps& pp = props(p.material[i], w.material);
-    const Vec3 arm = -n * (p.radius[i] - 0.5 * overlap);
-    const Vec3 vrel = p.vel[i] + p.angvel[i].cross(arm) - w.velocity;  // particle relative to wall
-    const double vn = vrel.dot(n);
-    const Vec3 vt = vrel - vn * n;
-    double fn = pp.kn * overlap;
-    double cs = 0.0;
-    if constexpr (kDashpot) {
-      const double m_eff = p.mass[i];
-      const double cn = cn_abs > 0.0 ? cn_abs : 2.0 * zeta_n * std::sqrt(m_eff * pp.kn);
-      cs = 2.0 * zeta_s * std::sqrt(m_eff * pp.ks);
-      fn -= cn * vn;
-    }
-    Vec3 fs = wall_contacts.shear[k];
-    rotate_shear(fs, n, p.angvel[i].dot(n) * 0.5 * dt);
-    fs -= pp.ks * dt * vt;
-    const double fs_max = pp.mu * std::abs(fn);
-    const double fs2 = fs.squaredNorm();
-    bool slipping = false;
-    if (fs2 > fs_max * fs_max) {
-      fs *= fs_max / std::sqrt(fs2);
-      slipping = true;
-    }
-    wall_contacts.shear[k] = fs;
-    Vec3 f = fn * n + fs;
-    if constexpr (kDashpot) {
-      if (!slipping) f -= cs * vt;
-    }
-    p.force[i] += f;
-    p.torque[i] += arm.cross(f);
-    w.force -= f;
-    ++w.n_contacts;
-  }
-}
-
-void World::compute_forces() {
-  for (size_t i = 0; i < p.size(); ++i) {
-    p.force[i].setZero();
-    p.torque[i].setZero();
-  }
-  for (auto& w : walls) {
-    w.force.setZero();
-    w.n_contacts = 0;
-  }
-  // The contact law's parts are chosen once per step, not per pair.
-  const bool dashpot = params.damping_normal_ratio > 0.0 || params.damping_shear_ratio > 0.0 ||
-                       params.dashpot_normal_pp_n_s_m > 0.0 || params.dashpot_normal_pw_n_s_m > 0.0;
-  if (dashpot) {
-    particle_forces<true>();
-    wall_forces<true>();
-  } else {
-    particle_forces<false>();
-    wall_forces<false>();
-  }
-  if (bonds.size()) bond_forces();
-  if (!external_force.empty())
-    for (size_t i = 0; i < p.size() && i < external_force.size(); ++i) p.force[i] += external_force[i];
-}
-
-void World::integrate() {
+void World::integrate_range(int t, int32_t i0, int32_t i1, bool add_spill) {
+  if (i0 >= i1) return;
   const double dt = dt_s;
   const double alpha = params.local_damping;
   const Vec3 g = params.gravity;
-  double max_d2 = max_disp2_;
-  for (size_t i = 0; i < p.size(); ++i) {
+  const size_t n_ext = external_force.size();
+  double max_d2 = scratch_[t].max_disp2;
+  for (int32_t i = i0; i < i1; ++i) {
+    Vec3 F = p.force[i], M = p.torque[i];
+    if (add_spill) {
+      // Earlier partitions' contributions, in partition order.
+      for (int s = 0; s < t; ++s) {
+        const PartitionPlan& ps = parts_[s];
+        if (i < ps.end || i > ps.hi) continue;
+        const double* sp = scratch_[s].spill.data() + 6 * static_cast<size_t>(i - ps.end);
+        F += Vec3(sp[0], sp[1], sp[2]);
+        M += Vec3(sp[3], sp[4], sp[5]);
+      }
+    }
+    // Bonds, in bond order (their forces were computed before the sweep).
+    for (int32_t q = b_first_[i]; q < b_first_[i + 1]; ++q) {
+      const uint32_t e = bond_of_[q];
+      const size_t k = e >> 1;
+      if (bonds.state[k] != kBondIntact) continue;
+      const double* o = bond_out_.data() + 9 * k;
+      if (e & 1) {  // i is the bond's j
+        F += Vec3(o[0], o[1], o[2]);
+        M += Vec3(o[6], o[7], o[8]);
+      } else {
+        F -= Vec3(o[0], o[1], o[2]);
+        M += Vec3(o[3], o[4], o[5]);
+      }
+    }
+    if (static_cast<size_t>(i) < n_ext) F += external_force[i];
+    p.force[i] = F;
+    p.torque[i] = M;
     if (motion[i] == kDynamic) {
-      Vec3 f = p.force[i] + p.mass[i] * g;
-      Vec3 t = p.torque[i];
+      Vec3 f = F + p.mass[i] * g;
+      Vec3 m = M;
       if (alpha > 0.0) {
         for (int c = 0; c < 3; ++c) {
           f[c] -= alpha * std::abs(f[c]) * sgn(p.vel[i][c]);
-          t[c] -= alpha * std::abs(t[c]) * sgn(p.angvel[i][c]);
+          m[c] -= alpha * std::abs(m[c]) * sgn(p.angvel[i][c]);
         }
       }
       p.vel[i] += (dt * p.inv_mass[i]) * f;
-      p.angvel[i] += (dt * p.inv_inertia[i]) * t;
+      p.angvel[i] += (dt * p.inv_inertia[i]) * m;
     }
     p.pos[i] += dt * p.vel[i];
     max_d2 = std::max(max_d2, (p.pos[i] - ref_pos_[i]).squaredNorm());
   }
-  max_disp2_ = max_d2;
+  scratch_[t].max_disp2 = max_d2;
+}
+
+template <bool kNormalDash, bool kShearDash>
+void World::run_sweep() {
+  const int T = static_cast<int>(parts_.size());
+  auto deferred = [&](int t) {
+    const PartitionPlan& pl = parts_[t];
+    integrate_range(t, pl.begin, std::min(pl.defer_hi, pl.end - 1) + 1, true);
+  };
+  // Bonds first, each into its own slot (any split gives the same numbers); the sweep gathers
+  // them per particle.
+  const size_t nb = bonds.size();
+  auto bond_chunk = [&](int t) {
+    double* out = bond_out_.data();
+    for (size_t k = nb * t / T, e = nb * (t + 1) / T; k < e; ++k) {
+      Vec3 f_j, t_i, t_j;
+      if (!bond_one(k, f_j, t_i, t_j)) continue;
+      double* o = out + 9 * k;
+      o[0] = f_j.x(), o[1] = f_j.y(), o[2] = f_j.z();
+      o[3] = t_i.x(), o[4] = t_i.y(), o[5] = t_i.z();
+      o[6] = t_j.x(), o[7] = t_j.y(), o[8] = t_j.z();
+    }
+  };
+#ifdef _OPENMP
+  if (T > 1 && p.size() >= kParallelMin) {
+#pragma omp parallel num_threads(T)
+    {
+      const int tid = omp_get_thread_num(), nth = omp_get_num_threads();
+      if (nb) {
+        for (int t = tid; t < T; t += nth) bond_chunk(t);
+#pragma omp barrier
+      }
+      for (int t = tid; t < T; t += nth) sweep_partition<kNormalDash, kShearDash>(t);
+#pragma omp barrier
+      for (int t = tid; t < T; t += nth) deferred(t);
+    }
+    return;
+  }
+#endif
+  if (nb)
+    for (int t = 0; t < T; ++t) bond_chunk(t);
+  for (int t = 0; t < T; ++t) sweep_partition<kNormalDash, kShearDash>(t);
+  for (int t = 0; t < T; ++t) deferred(t);
+}
+
+void World::force_sweep() {
+  // The contact law's parts are chosen once per step, not per pair.
+  const bool normal_dash = params.damping_normal_ratio > 0.0 || params.dashpot_normal_pp_n_s_m > 0.0 ||
+                           params.dashpot_normal_pw_n_s_m > 0.0;
+  const bool shear_dash = params.damping_shear_ratio > 0.0;
+  if (normal_dash) {
+    if (shear_dash) run_sweep<true, true>();
+    else run_sweep<true, false>();
+  } else {
+    if (shear_dash) run_sweep<false, true>();
+    else run_sweep<false, false>();
+  }
+  // Wall loads and the displacement since the last build, reduced in partition order.
+  for (size_t w = 0; w < walls.size(); ++w) {
+    Vec3 f = Vec3::Zero();
+    int nc = 0;
+    for (const auto& sc : scratch_) {
+      f += sc.wall_force[w];
+      nc += sc.wall_contacts[w];
+    }
+    walls[w].force = f;
+    walls[w].n_contacts = nc;
+  }
+  for (const auto& sc : scratch_) max_disp2_ = std::max(max_disp2_, sc.max_disp2);
+  const double dt = dt_s;
   for (auto& w : walls) w.origin += dt * w.velocity;
 }
 
@@ -301,7 +728,10 @@ double World::estimate_dt() const {
   // free-flying bodies never get a step that the first impact cannot survive.
   const size_t n = p.size();
   if (n == 0) return params.dt_fixed_s;
-  std::vector<double> kt(n, 0.0), kr(n, 0.0);
+  std::vector<double>& kt = kt_;
+  std::vector<double>& kr = kr_;
+  kt.assign(n, 0.0);
+  kr.assign(n, 0.0);
   for (size_t k = 0; k < contacts.size(); ++k) {
     const int32_t i = contacts.i[k], j = contacts.j[k];
     const double rsum = p.radius[i] + p.radius[j];
@@ -356,6 +786,13 @@ void World::step() {
   if (ref_pos_.size() != p.size()) need_rebuild_ = true;
   const double half_skin = 0.5 * params.skin_m;
   if (need_rebuild_ || max_disp2_ > half_skin * half_skin) {
+    if (sort_every_rebuilds > 0 && p.size() > 1) {
+      if (rebuilds_since_sort_ == 0 || rebuilds_since_sort_ >= sort_every_rebuilds) {
+        sort_spatially();
+        rebuilds_since_sort_ = 0;
+      }
+      ++rebuilds_since_sort_;
+    }
     rebuild_neighbors();
     if (params.dt_auto) dt_s = estimate_dt();
   } else {
@@ -368,8 +805,14 @@ void World::step() {
   }
   if (!params.dt_auto) dt_s = params.dt_fixed_s;
   if (dt_s <= 0.0) dt_s = estimate_dt();
-  compute_forces();
-  integrate();
+  // Work changes as contacts form and break: re-balance the partitions now and then (a
+  // deterministic function of the state, so runs repeat bit for bit).
+  if (params.threads > 1 && step_index % kRebalanceSteps == 0) bounds_valid_ = false;
+  if (need_plan_ || !bounds_valid_ || bonds.size() != planned_bonds_ ||
+      parts_.size() != static_cast<size_t>(std::max(1, params.threads)) || c_first_.size() != p.size() + 1 ||
+      scratch_.empty() || scratch_[0].wall_force.size() != walls.size())
+    plan();
+  force_sweep();
   time_s += dt_s;
   ++step_index;
 }
@@ -560,6 +1003,7 @@ void World::remove_particles(const std::vector<uint8_t>& flag) {
     external_force.swap(ef);
   }
   need_rebuild_ = true;
+  need_plan_ = true;
 }
 
 void World::sort_spatially() {
@@ -612,14 +1056,15 @@ void World::sort_spatially() {
   }
   std::vector<Item> witems;
   for (size_t k = 0; k < wall_contacts.size(); ++k)
-    witems.push_back({pair_key(wall_contacts.wall[k], inverse[wall_contacts.particle[k]]), wall_contacts.shear[k]});
+    witems.push_back({pair_key(inverse[wall_contacts.particle[k]], wall_contacts.wall[k]), wall_contacts.shear[k]});
   std::sort(witems.begin(), witems.end(), [](const Item& x, const Item& y) { return x.key < y.key; });
   for (size_t k = 0; k < witems.size(); ++k) {
-    wall_contacts.wall[k] = static_cast<int32_t>(witems[k].key >> 32);
-    wall_contacts.particle[k] = static_cast<int32_t>(witems[k].key & 0xffffffffu);
+    wall_contacts.particle[k] = static_cast<int32_t>(witems[k].key >> 32);
+    wall_contacts.wall[k] = static_cast<int32_t>(witems[k].key & 0xffffffffu);
     wall_contacts.shear[k] = witems[k].shear;
   }
   need_rebuild_ = true;
+  need_plan_ = true;
 }
 
 // ---------------------------------------------------------------- checkpoint and hash
@@ -627,6 +1072,7 @@ void World::sort_spatially() {
 namespace {
 
 constexpr char kMagic[8] = {'C', 'D', 'E', 'M', 'C', 'K', 'P', '2'};
+constexpr char kExtraTag[8] = {'C', 'D', 'E', 'M', 'X', 'T', 'R', '1'};
 
 struct Writer {
   std::ostream& out;
@@ -758,6 +1204,13 @@ void World::save(std::ostream& out) const {
   w.pod(max_disp2_);
   const uint8_t nr = need_rebuild_;
   w.pod(nr);
+  // Optional trailing section (older checkpoints end above): the sweep partitions and the sort
+  // schedule, so that a restart repeats the straight run bit for bit with any thread count.
+  out.write(kExtraTag, sizeof kExtraTag);
+  const std::vector<int32_t> bounds = bounds_valid_ ? part_bounds_ : std::vector<int32_t>{};
+  w.vec(bounds);
+  w.pod(sort_every_rebuilds);
+  w.pod(rebuilds_since_sort_);
   if (!out) throw std::runtime_error("checkpoint: write failed");
 }
 
@@ -822,9 +1275,70 @@ void World::load(std::istream& in) {
   uint8_t nr = 0;
   r.pod(nr);
   need_rebuild_ = nr != 0;
+  part_bounds_.clear();
+  sort_every_rebuilds = 0;
+  rebuilds_since_sort_ = 0;
+  char tag[sizeof kExtraTag];
+  if (in.peek() != std::char_traits<char>::eof()) {
+    in.read(tag, sizeof tag);
+    if (!in || std::memcmp(tag, kExtraTag, sizeof tag) != 0) throw std::runtime_error("checkpoint: corrupt trailer");
+    r.vec(part_bounds_);
+    r.pod(sort_every_rebuilds);
+    r.pod(rebuilds_since_sort_);
+  }
+  bounds_valid_ = !part_bounds_.empty();
+  need_plan_ = true;
+  // Older checkpoints kept the wall contacts in (wall, particle) order; the sweep needs them by
+  // particle.
+  {
+    const size_t nwc = wall_contacts.size();
+    if (wall_contacts.wall.size() != nwc || wall_contacts.shear.size() != nwc)
+      throw std::runtime_error("checkpoint: inconsistent wall contact arrays");
+    bool sorted = true;
+    for (size_t k = 1; k < nwc && sorted; ++k)
+      sorted = pair_key(wall_contacts.particle[k - 1], wall_contacts.wall[k - 1]) <
+               pair_key(wall_contacts.particle[k], wall_contacts.wall[k]);
+    if (!sorted) {
+      std::vector<size_t> idx(nwc);
+      for (size_t k = 0; k < nwc; ++k) idx[k] = k;
+      std::stable_sort(idx.begin(), idx.end(), [&](size_t a, size_t b) {
+        return pair_key(wall_contacts.particle[a], wall_contacts.wall[a]) <
+               pair_key(wall_contacts.particle[b], wall_contacts.wall[b]);
+      });
+      WallContactList wc;
+      for (size_t k : idx) {
+        wc.wall.push_back(wall_contacts.wall[k]);
+        wc.particle.push_back(wall_contacts.particle[k]);
+        wc.shear.push_back(wall_contacts.shear[k]);
+      }
+      wall_contacts = std::move(wc);
+    }
+  }
   const size_t n = p.pos.size();
   if (p.vel.size() != n || p.radius.size() != n || motion.size() != n || contacts.i.size() != contacts.shear.size())
     throw std::runtime_error("checkpoint: inconsistent array sizes");
+  if (p.angvel.size() != n || p.force.size() != n || p.torque.size() != n || p.inv_mass.size() != n ||
+      p.inv_inertia.size() != n || p.material.size() != n || p.id.size() != n || p.mass.size() != n ||
+      p.pos0.size() != n || p.layer.size() != n || contacts.j.size() != contacts.i.size())
+    throw std::runtime_error("checkpoint: inconsistent array sizes");
+  const auto in_range = [n](int32_t k) { return k >= 0 && static_cast<size_t>(k) < n; };
+  for (size_t k = 0; k < contacts.size(); ++k)
+    if (!in_range(contacts.i[k]) || !in_range(contacts.j[k]) || contacts.i[k] >= contacts.j[k] ||
+        (k > 0 && pair_key(contacts.i[k - 1], contacts.j[k - 1]) >= pair_key(contacts.i[k], contacts.j[k])))
+      throw std::runtime_error("checkpoint: corrupt contact list");
+  for (size_t k = 0; k < wall_contacts.size(); ++k)
+    if (!in_range(wall_contacts.particle[k]) || wall_contacts.wall[k] < 0 ||
+        static_cast<size_t>(wall_contacts.wall[k]) >= walls.size())
+      throw std::runtime_error("checkpoint: corrupt wall contact list");
+  const size_t nb = bonds.i.size();
+  if (bonds.j.size() != nb || bonds.layer.size() != nb || bonds.state.size() != nb || bonds.radius.size() != nb ||
+      bonds.fn.size() != nb || bonds.fs.size() != nb || bonds.mt.size() != nb || bonds.mb.size() != nb)
+    throw std::runtime_error("checkpoint: inconsistent bond arrays");
+  for (size_t k = 0; k < nb; ++k)
+    if (!in_range(bonds.i[k]) || !in_range(bonds.j[k]) || bonds.layer[k] >= bonds.props.size())
+      throw std::runtime_error("checkpoint: corrupt bond list");
+  for (uint16_t m : p.material)
+    if (m >= materials.size()) throw std::runtime_error("checkpoint: corrupt material index");
   refresh_props();
 }
 

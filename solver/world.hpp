@@ -18,6 +18,25 @@
 
 namespace conedem {
 
+// Operands and results of the contact law for a batch of touching pairs (structure of arrays;
+// internal to World's force sweep).
+struct PairBatch {
+  static constexpr int kSize = 64;
+  // in
+  alignas(64) double dx[kSize], dy[kSize], dz[kSize], ri[kSize], rj[kSize];
+  alignas(64) double vix[kSize], viy[kSize], viz[kSize], vjx[kSize], vjy[kSize], vjz[kSize];
+  alignas(64) double wix[kSize], wiy[kSize], wiz[kSize], wjx[kSize], wjy[kSize], wjz[kSize];
+  alignas(64) double kn[kSize], ks[kSize], mu[kSize], cn[kSize], cs[kSize];  // cn, cs: dashpots
+  // in and out: the stored shear force
+  alignas(64) double sx[kSize], sy[kSize], sz[kSize];
+  // intermediate
+  alignas(64) double ov[kSize], vtx[kSize], vty[kSize], vtz[kSize], fn[kSize];
+  alignas(64) double rx[kSize], ry[kSize], rz[kSize], mag2[kSize], new2[kSize];
+  // out: force on j, torques on i (arm_i x f) and j (arm_j x f)
+  alignas(64) double fx[kSize], fy[kSize], fz[kSize];
+  alignas(64) double tix[kSize], tiy[kSize], tiz[kSize], tjx[kSize], tjy[kSize], tjz[kSize];
+};
+
 // Per-body contact properties. Contact stiffnesses are the series combination of the two
 // bodies' stiffnesses, the contact friction the smaller of the two.
 struct Material {
@@ -33,13 +52,15 @@ struct PairProps {
 };
 
 // Candidate particle pairs (from the neighbour list) with their contact history. Stored
-// contiguously, sorted by (i, j); rebuilt with the list, history carried across rebuilds.
+// contiguously, sorted by (i, j) with i < j; rebuilt with the list, history carried across
+// rebuilds. The shear force of a pair that is not touching is zero.
 struct ContactList {
   std::vector<int32_t> i, j;
   std::vector<Vec3> shear;  // stored elastic shear force on j (N), in the current tangent plane
   size_t size() const { return i.size(); }
 };
 
+// Candidate wall-particle pairs, sorted by (particle, wall), with their history.
 struct WallContactList {
   std::vector<int32_t> wall, particle;
   std::vector<Vec3> shear;  // stored elastic shear force on the particle (N)
@@ -60,7 +81,7 @@ struct WorldParams {
   // deck: used when > 0, for particle-particle and particle-wall contacts respectively.
   double dashpot_normal_pp_n_s_m = 0.0;
   double dashpot_normal_pw_n_s_m = 0.0;
-  int threads = 1;
+  int threads = 1;  // partitions of the force/integration sweep (results depend on it, bit for bit)
 };
 
 struct Energy {
@@ -123,8 +144,13 @@ class World {
   PackingStats packing_stats() const;
   // Remove particles by flag, keeping contact history of the survivors.
   void remove_particles(const std::vector<uint8_t>& flag);
-  // Reorder particles spatially (cell order) for locality; remaps contact history.
+  // Reorder particles spatially (cell order) for locality; remaps contact history, bonds, wall
+  // contacts, motion flags and external forces. Particle indices change; p.id does not.
   void sort_spatially();
+  // Sort spatially at every this many neighbour-list rebuilds (0: never, the default). Sorting
+  // renumbers the particles, so leave it 0 when holding particle indices across steps. Saved in
+  // the checkpoint.
+  int sort_every_rebuilds = 0;
   double total_mass() const;
   // Install parallel bonds between all pairs whose surface gap is below `gap_m`. `layer_of`
   // maps the bond's midpoint to its layer index in bonds.props. Returns the number installed.
@@ -140,13 +166,40 @@ class World {
   long long n_rebuilds() const { return n_rebuilds_; }
 
  private:
-  template <bool kDashpot>
-  void particle_forces();
-  template <bool kDashpot>
-  void wall_forces();
-  void compute_forces();
-  void bond_forces();
-  void integrate();
+  // One step's forces and integration is a sweep over the particles in index order: the pair list
+  // is a half list sorted by i (j > i), so once the sweep has passed particle i every force on i
+  // is known and i is integrated while its data is in cache. With T partitions (params.threads)
+  // partition t owns the particles [begin, end) and writes their forces directly; forces on
+  // particles beyond its range (j >= end) go to its own buffer, which the owner adds
+  // after a barrier in a fixed order. The result depends on T only, never on timing.
+  static constexpr int32_t kBlock = 64;             // particles per block of the sweep
+  static constexpr size_t kParallelMin = 1024;      // fewer particles: partitions run in turn
+  static constexpr long long kRebalanceSteps = 250; // re-balance the partitions this often
+  struct PartitionPlan {
+    int32_t begin = 0, end = 0;  // owned particles
+    int32_t hi = -1;             // largest particle index written (>= end - 1)
+    int32_t defer_hi = -1;       // owned particles <= this receive forces from earlier partitions
+    size_t wall_begin = 0, wall_end = 0;  // wall contacts of the owned particles
+  };
+  struct alignas(64) PartitionScratch {
+    std::vector<double> spill;              // 6 doubles (force, torque) per particle in [end, hi]
+    std::vector<int32_t> touch_k, touch_i;  // touching pairs of the current block
+    std::vector<int32_t> sep_k;             // pairs of the block that separated this step
+    std::vector<PairBatch> batch = std::vector<PairBatch>(1);  // the contact law's operands
+    std::vector<Vec3> wall_force;           // per wall
+    std::vector<int> wall_contacts;
+    double max_disp2 = 0.0;
+  };
+  template <bool kNormalDash, bool kShearDash>
+  void run_sweep();
+  template <bool kNormalDash, bool kShearDash>
+  void sweep_partition(int t);
+  // One bond's law: false when it is broken (now or before). Force on j f_j (on i: -f_j), torques.
+  bool bond_one(size_t k, Vec3& f_j, Vec3& t_i, Vec3& t_j);
+  void integrate_range(int t, int32_t i0, int32_t i1, bool add_spill);
+  void force_sweep();
+  void plan();
+  void plan_walls();
   void rebuild_wall_candidates();
   void refresh_props();
   void check_cancel() const;
@@ -157,10 +210,29 @@ class World {
   double max_disp2_ = 0.0;             // max squared displacement since the last build
   bool need_rebuild_ = true;
   long long n_rebuilds_ = 0;
+  int rebuilds_since_sort_ = 0;
   std::vector<PairProps> pair_props_;
   size_t n_materials_ = 0;
-  // Scratch of the list rebuilds (kept to avoid re-allocation).
-  std::vector<int32_t> new_i_, new_j_;
+  bool uniform_material_ = false;  // every particle has one material: the batches hold its props
+  // Derived from the lists (rebuilt with them, never saved).
+  bool need_plan_ = true;
+  bool bounds_valid_ = false;
+  std::vector<int32_t> c_first_;       // CSR: contacts of particle i are [c_first_[i], c_first_[i+1])
+  std::vector<uint8_t> c_flag_;        // 1: the pair's shear force may be non-zero
+  std::vector<int32_t> b_first_;       // CSR: bonds of particle i are bond_of_[b_first_[i] .. b_first_[i+1])
+  std::vector<uint32_t> bond_of_;      // 2 k (the particle is bond k's i) or 2 k + 1 (its j), k ascending
+  std::vector<double> bond_out_;       // per bond: force on j, torque on i, torque on j (this step)
+  size_t planned_bonds_ = 0;
+  std::vector<int32_t> part_bounds_;   // T + 1 partition boundaries (saved: restarts repeat them)
+  std::vector<PartitionPlan> parts_;
+  std::vector<PartitionScratch> scratch_;
+  // Scratch of the list rebuilds and the time step estimate (kept to avoid re-allocation).
+  std::vector<int32_t> new_i_, new_j_, fill_;
+  std::vector<Vec3> new_shear_;
+  std::vector<int32_t> new_wall_, new_particle_;
+  std::vector<std::vector<int32_t>> wall_parts_;
+  std::vector<double> weight_;
+  mutable std::vector<double> kt_, kr_;
 };
 
 }  // namespace conedem
