@@ -43,6 +43,8 @@ const std::vector<Command>& commands() {
       {"sweep", "the paper's geometry study: shape x area ratio x height", cmd_sweep},
       {"shear", "virtual direct shear test and Mohr-Coulomb fit", cmd_shear},
       {"bench", "throughput benchmark on the peer reference problems", cmd_bench},
+      {"calibrate", "NLopt calibration against a measured profile, resumable (docs/calibration.md)", cmd_calibrate},
+      {"runs", "list and show the runs of a run database", cmd_runs},
       {"serve", "REST API, job queue and dashboard (see docs/service.md)", cmd_serve},
       {"help", "show this help", cmd_help},
   };
@@ -250,7 +252,8 @@ int cmd_bench(int argc, char** argv) {
     if (args.has("json")) {
       json line{{"problem", b.problem},         {"n", b.n},
                 {"steps", b.steps},             {"threads", b.threads},
-                {"wall_s", b.loop_s},           {"setup_s", b.setup_s},
+                {"wall_s", b.loop_s},           {"loop_cpu_s", b.loop_cpu_s},
+                {"setup_s", b.setup_s},
                 {"particle_steps_per_s", b.particle_steps_per_s},
                 {"peak_rss_mb", b.peak_rss_mb}, {"bytes_per_particle", b.peak_rss_mb * 1048576.0 / b.n},
                 {"kinetic_energy_j", b.final_kinetic_j}, {"mean_z_m", b.mean_z_m},

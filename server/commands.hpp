@@ -7,5 +7,7 @@ int cmd_penetrate(int argc, char** argv);
 int cmd_shear(int argc, char** argv);
 int cmd_sweep(int argc, char** argv);
 int cmd_bench(int argc, char** argv);
+int cmd_calibrate(int argc, char** argv);  // server/cmd_calibrate.cpp
+int cmd_runs(int argc, char** argv);       // server/cmd_calibrate.cpp
 int main_dispatch(int argc, char** argv);
 }  // namespace conedem::cli
