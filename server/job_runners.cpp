@@ -1,9 +1,21 @@
 #include "server/job_runners.hpp"
 
+#include <algorithm>
 #include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <sstream>
 
+#include "db/store.hpp"
+#include "optimizer/calibration.hpp"
+#include "optimizer/calibration_objective.hpp"
+#include "optimizer/calibration_spec.hpp"
+#include "optimizer/penetration_job.hpp"
+#include "optimizer/sweep_job.hpp"
+#include "solver/penetration.hpp"
 #include "solver/runs.hpp"
 #include "solver/scenario.hpp"
+#include "solver/shear.hpp"
 
 namespace conedem {
 
@@ -33,13 +45,200 @@ JobRunnerSpec settle_runner() {
   return spec;
 }
 
+
+// The raw penetration samples of profile.csv (depth_m and ci_mpa), thinned to at most
+// max_points so a run page stays light however long the push was.
+nlohmann::json profile_samples(const std::string& path, size_t max_points = 3000) {
+  std::ifstream in(path);
+  std::vector<double> depth, ci;
+  std::string line;
+  int depth_col = -1, ci_col = -1;
+  while (std::getline(in, line)) {
+    std::vector<std::string> cells;
+    std::stringstream ss(line);
+    std::string cell;
+    while (std::getline(ss, cell, ',')) cells.push_back(cell);
+    if (depth_col < 0) {
+      for (size_t k = 0; k < cells.size(); ++k) {
+        if (cells[k] == "depth_m") depth_col = static_cast<int>(k);
+        if (cells[k] == "ci_mpa") ci_col = static_cast<int>(k);
+      }
+      if (depth_col < 0 || ci_col < 0) return nullptr;
+      continue;
+    }
+    if (static_cast<int>(cells.size()) <= std::max(depth_col, ci_col)) continue;
+    depth.push_back(std::strtod(cells[depth_col].c_str(), nullptr));
+    ci.push_back(std::strtod(cells[ci_col].c_str(), nullptr));
+  }
+  const size_t stride = std::max<size_t>(1, (depth.size() + max_points - 1) / max_points);
+  nlohmann::json d = nlohmann::json::array(), c = nlohmann::json::array();
+  for (size_t k = 0; k < depth.size(); k += stride) {
+    d.push_back(depth[k]);
+    c.push_back(ci[k]);
+  }
+  return {{"depth_m", d}, {"ci_mpa", c}};
+}
+
+// GET /api/jobs/{id}/profile of a penetration run: binned CI and trend on the comparison
+// depths (with the measured mean and sd when the job had a dataset) and the raw samples.
+nlohmann::json penetration_profile(const nlohmann::json& summary, const std::string& work_dir) {
+  nlohmann::json profile{{"depth_m", nlohmann::json::array()}, {"ci_mpa", nlohmann::json::array()},
+                         {"trend_mpa", nlohmann::json::array()}};
+  bool with_field = false;
+  for (const auto& row : summary.value("binned", nlohmann::json::array())) {
+    profile["depth_m"].push_back(row["depth_m"]);
+    profile["ci_mpa"].push_back(row["ci_mpa"]);
+    profile["trend_mpa"].push_back(row["trend_mpa"]);
+    with_field = with_field || row.contains("field_mpa");
+  }
+  if (with_field) {
+    profile["field_mpa"] = nlohmann::json::array();
+    profile["field_sd_mpa"] = nlohmann::json::array();
+    for (const auto& row : summary["binned"]) {
+      profile["field_mpa"].push_back(row.value("field_mpa", nlohmann::json()));
+      profile["field_sd_mpa"].push_back(row.value("field_sd_mpa", nlohmann::json()));
+    }
+  }
+  profile["samples"] = profile_samples(work_dir + "/profile.csv");
+  return profile;
+}
+
+std::optional<MeasuredProfile> dataset_of(const JobInput& in) { return in.dataset; }
+
+JobRunnerSpec penetration_runner() {
+  JobRunnerSpec spec;
+  spec.validate = [](const nlohmann::json& config, bool) { validate_penetration(scenario_from_json(config)); };
+  spec.resolve = [](const nlohmann::json& config) { return scenario_to_json(scenario_from_json(config)); };
+  spec.estimate_particles = [](const nlohmann::json& config) {
+    return generated_particles(scenario_from_json(config));
+  };
+  spec.run = [](const JobInput& in) {
+    const Scenario s = scenario_from_json(in.config);
+    nlohmann::json summary =
+        penetration_job(s, dataset_of(in), RunContext{in.work_dir, in.progress, in.cancel}, in.sample_cache_dir);
+    summary.erase("config");
+    summary["profile"] = penetration_profile(summary, in.work_dir);
+    return summary;
+  };
+  spec.curve_files = {"profile.csv"};
+  return spec;
+}
+
+JobRunnerSpec shear_runner() {
+  JobRunnerSpec spec;
+  spec.validate = [](const nlohmann::json& config, bool) { validate_shear(scenario_from_json(config)); };
+  spec.resolve = [](const nlohmann::json& config) { return scenario_to_json(scenario_from_json(config)); };
+  spec.estimate_particles = [](const nlohmann::json& config) {
+    const Scenario s = scenario_from_json(config);
+    // The specimen fills the shear box, not the container.
+    Scenario box = s;
+    box.container.shape = "box";
+    box.container.side_m = s.shear.box_side_m;
+    box.container.height_m = s.shear.box_height_m;
+    return generated_particles(box);
+  };
+  spec.run = [](const JobInput& in) {
+    const Scenario s = scenario_from_json(in.config);
+    nlohmann::json summary = run_shear(s, RunContext{in.work_dir, in.progress, in.cancel});
+    summary.erase("config");
+    return summary;
+  };
+  spec.curve_files = {"curves.csv"};
+  return spec;
+}
+
+JobRunnerSpec sweep_runner() {
+  JobRunnerSpec spec;
+  spec.validate = [](const nlohmann::json& config, bool) { sweep_models(scenario_from_json(config)); };
+  spec.resolve = [](const nlohmann::json& config) { return scenario_to_json(scenario_from_json(config)); };
+  // The cap applies to the largest model: the models run one per thread, each on its own.
+  spec.estimate_particles = [](const nlohmann::json& config) {
+    double largest = 0.0;
+    for (const auto& m : sweep_models(scenario_from_json(config)))
+      largest = std::max(largest, generated_particles(m.scenario));
+    return largest;
+  };
+  spec.run = [](const JobInput& in) {
+    const Scenario s = scenario_from_json(in.config);
+    nlohmann::json summary = sweep_job(s, dataset_of(in), RunContext{in.work_dir, in.progress, in.cancel},
+                                       in.sample_cache_dir);
+    summary.erase("config");
+    return summary;
+  };
+  spec.curve_files = {"sweep.csv"};
+  return spec;
+}
+
+JobRunnerSpec calibration_runner() {
+  JobRunnerSpec spec;
+  spec.needs_dataset = true;
+  spec.records_iterations = true;
+  spec.validate = [](const nlohmann::json& config, bool) {
+    validate_penetration(calibration_scenario_from_json(config));
+  };
+  spec.resolve = [](const nlohmann::json& config) { return scenario_to_json(calibration_scenario_from_json(config)); };
+  // The paper's two-layer model with both layers' bond strengths free (docs/calibration.md).
+  spec.defaults = [] {
+    const nlohmann::json config{
+        {"calibration",
+         {{"parameters",
+           {{{"name", "bond_strength"}, {"layer", 0}, {"lower", 1e5}, {"upper", 2e6}, {"log", true}},
+            {{"name", "bond_strength"}, {"layer", 1}, {"lower", 1e5}, {"upper", 3e6}, {"log", true}}}},
+          {"max_evals", 40}}}};
+    return scenario_to_json(calibration_scenario_from_json(config));
+  };
+  spec.estimate_particles = [](const nlohmann::json& config) {
+    return generated_particles(calibration_scenario_from_json(config));
+  };
+  spec.run = [](const JobInput& in) {
+    if (!in.store || in.run_id <= 0) throw std::logic_error("a calibration job needs the run store and its run id");
+    if (!in.dataset) throw ConfigError("dataset_id", "a calibration needs a measured profile");
+    const Scenario s = calibration_scenario_from_json(in.config);
+    // A measured profile without a depth in the calibrated range fails here, before any DEM.
+    comparison_set(calibration_spec_from_scenario(s), s, *in.dataset);
+    CalibrationCallbacks callbacks;
+    callbacks.on_evaluation = [&in](const EvaluationRecord& r) {
+      if (!in.progress) return;
+      const double fraction = static_cast<double>(r.evaluations) / std::max<std::int64_t>(1, r.max_evaluations);
+      char message[160];
+      std::snprintf(message, sizeof message, "evaluation %lld of %lld, best objective %.5g",
+                    static_cast<long long>(r.evaluations), static_cast<long long>(r.max_evaluations),
+                    r.best_objective);
+      in.progress({std::min(1.0, fraction), "calibration", message});
+    };
+    nlohmann::json summary = run_calibration(s, *in.dataset, *in.store, in.run_id,
+                                             RunContext{in.work_dir, in.progress, in.cancel}, callbacks,
+                                             in.sample_cache_dir);
+    // Cancelled or stopped by a shutdown: the service records which, and a re-queued run
+    // resumes from the evaluations already stored.
+    if (summary.value("status", std::string()) == "cancelled") throw Cancelled();
+    if (summary["best"].is_object()) {
+      nlohmann::json profile{{"depth_m", nlohmann::json::array()},   {"ci_mpa", nlohmann::json::array()},
+                             {"trend_mpa", nlohmann::json::array()}, {"field_mpa", nlohmann::json::array()},
+                             {"field_sd_mpa", nlohmann::json::array()}};
+      for (const auto& row : summary["best"]["profile"]) {
+        profile["depth_m"].push_back(row["depth_m"]);
+        profile["ci_mpa"].push_back(row["sim_binned_mpa"]);
+        profile["trend_mpa"].push_back(row["sim_trend_mpa"]);
+        profile["field_mpa"].push_back(row["field_mpa"]);
+        profile["field_sd_mpa"].push_back(row["field_sd_mpa"]);
+      }
+      summary["profile"] = profile;
+    }
+    summary.erase("spec");  // the resolved config holds it already
+    return summary;
+  };
+  spec.curve_files = {"iterations.csv"};
+  return spec;
+}
+
 }  // namespace
 
 const std::map<std::string, JobRunnerSpec>& job_runners() {
-  // penetration, shear, sweep, calibration and diagnosis join here as their modules land;
-  // until then the service rejects them at submission.
+  // diagnosis joins here when its module lands; until then the service rejects it at submission.
   static const std::map<std::string, JobRunnerSpec> runners = {
-      {"settle", settle_runner()},
+      {"settle", settle_runner()},           {"penetration", penetration_runner()}, {"shear", shear_runner()},
+      {"sweep", sweep_runner()},             {"calibration", calibration_runner()},
   };
   return runners;
 }

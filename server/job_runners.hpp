@@ -4,6 +4,7 @@
 // entry's `validate`, stores `resolve`'s fully resolved config, and later calls `run` on
 // a worker thread. Adding a job type is one entry in job_runners() (job_runners.cpp).
 #include <atomic>
+#include <cstdint>
 #include <functional>
 #include <map>
 #include <optional>
@@ -17,6 +18,8 @@
 
 namespace conedem {
 
+class RunStore;
+
 // Everything a runner gets for one execution.
 struct JobInput {
   std::string type;
@@ -25,6 +28,11 @@ struct JobInput {
   std::string work_dir;                    // created and empty; files written here become artefacts
   ProgressFn progress;                     // throttled and persisted by the service
   std::atomic<bool>* cancel = nullptr;     // raised by a cancel request or a shutdown
+  // The run being executed and its store: calibrations write their evaluations there as they
+  // finish and, when the run is re-queued after an interruption, resume from them.
+  RunStore* store = nullptr;
+  std::int64_t run_id = 0;
+  std::string sample_cache_dir;  // settled samples shared by every job of the service
 };
 
 struct JobRunnerSpec {
@@ -39,6 +47,9 @@ struct JobRunnerSpec {
   // Optional: the fully resolved config stored with the run (every default filled in).
   // Empty: the config is stored as submitted.
   std::function<nlohmann::json(const nlohmann::json& config)> resolve;
+  // Optional: the config the job form starts from (GET /api/defaults), for types whose
+  // empty config is not valid. Empty: resolve({}).
+  std::function<nlohmann::json()> defaults;
   // Optional: an upper estimate of the particles the job simulates, compared against the
   // service's cap before queueing. Empty: the type is not capped.
   std::function<double(const nlohmann::json& config)> estimate_particles;

@@ -234,6 +234,7 @@ RunRecord JobService::submit(const json& request) {
 json JobService::defaults(const std::string& type) const {
   const JobRunnerSpec* spec = find_job_runner(type);
   if (!spec) throw bad_request("unsupported_type", "no job type '" + type + "'; available: " + registered_types(), "type");
+  if (spec->defaults) return spec->defaults();
   return spec->resolve ? spec->resolve(json::object()) : json::object();
 }
 
@@ -461,6 +462,11 @@ void JobService::execute(const RunRecord& run, ActiveJob& job) {
     fs::remove_all(input.work_dir);
     fs::create_directories(input.work_dir);
     input.cancel = &job.cancel;
+    input.store = &store_;
+    input.run_id = id;
+    input.sample_cache_dir = options_.sample_cache_dir.empty()
+                                 ? (fs::path(options_.data_dir) / "sample_cache").string()
+                                 : options_.sample_cache_dir;
 
     // Progress arrives every few hundred solver steps; writing each to SQLite would cost
     // more than the step itself, so at most one write per progress_interval reaches the store.

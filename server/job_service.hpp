@@ -37,6 +37,9 @@ struct JobServiceOptions {
   std::int64_t max_queue = 64;       // queued runs accepted before 429
   double max_particles = 200000;     // cap on a job's estimated particle count
   std::string data_dir = "var/runs"; // run work folders: data_dir/<run id>/
+  // Settled samples reused across jobs (keyed by the inputs that shape them). Empty:
+  // data_dir/sample_cache.
+  std::string sample_cache_dir;
   std::chrono::milliseconds progress_interval{500};  // at most one progress write per interval
   std::chrono::milliseconds poll_interval{1000};     // idle workers also look for work this often
   std::string code_version;

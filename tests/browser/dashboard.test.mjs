@@ -1,8 +1,9 @@
 // Browser test of the dashboard: Debian's headless Chromium, driven by playwright-core,
 // against a real `conedem serve` on a temporary database. It uploads the real Eijkelkamp
-// export, checks the dataset page's CI-depth plot and table, submits a small job through
-// the form (first with a bad value, whose error must appear next to its field), waits for
-// it to finish, and checks the run page's plot and the runs table. No console errors are
+// export, checks the dataset page's CI-depth plot and table, submits a small penetration job
+// with that dataset through the form (first with a bad value, whose error must appear next to
+// its field), waits for it to finish, and checks the run page's plot, its binned table and the
+// runs table. No console errors are
 // allowed, except the one the deliberate bad submission causes.
 //
 // Environment: CONEDEM_BINARY (default ../../build/conedem), CHROMIUM (default
@@ -23,16 +24,21 @@ const chromiumPath = process.env.CHROMIUM || "/usr/bin/chromium";
 const exportFile = resolve(root, "../shared/data/eijkelkamp/harper_adams_2026-01-22.txt");
 const shots = process.env.CONEDEM_BROWSER_SHOTS || "";
 
-// The job the form submits: a ~170-particle settle that takes a few seconds.
-// (When penetration jobs exist, a small penetration job with the uploaded dataset goes here.)
+// The job the form submits: a penetration of a ~200-particle bonded box, 20 mm at 0.3 m/s,
+// compared with the uploaded export at its 0.01 and 0.02 m depths (seconds to a minute).
 const SMALL_JOB = {
-  type: "settle",
+  type: "penetration",
   fields: {
-    "config.container.side_m": "0.03",
-    "config.container.height_m": "0.03",
+    "config.container.side_m": "0.05",
+    "config.container.height_m": "0.05",
     "config.particles.radius_min_m": "0.0025",
     "config.particles.radius_max_m": "0.003",
+    "config.settle.ratio_target": "0.01",
+    "config.penetration.velocity_m_s": "0.3",
+    "config.penetration.comparison_step_m": "0.005",
+    "config.penetration.depth_m": "0.02",
   },
+  unchecked: ["config.output.vtu"],
 };
 
 function startServer(dir) {
@@ -138,17 +144,29 @@ test("dashboard: upload the Eijkelkamp export, submit a job, see plots and table
     await shot(page, "form-error");
 
     // A good one: the small job, then its page until it has finished.
+    // Sections other than container and particles start folded, as a person would find them.
+    await page.$$eval("#config-form details", (sections) => sections.forEach((d) => { d.open = true; }));
     for (const [field, value] of Object.entries(SMALL_JOB.fields)) await page.fill(`[data-field="${field}"]`, value);
+    for (const field of SMALL_JOB.unchecked) await page.uncheck(`[data-field="${field}"]`);
+    const datasetValue = await page.$eval("#job-dataset",
+      (select) => Array.from(select.options).find((o) => /Harper Adams/.test(o.textContent)).value);
+    await page.selectOption("#job-dataset", datasetValue);
     await page.click("#job-submit");
     await page.waitForURL(/#\/jobs\/\d+$/);
     const jobId = Number(page.url().match(/#\/jobs\/(\d+)$/)[1]);
     await page.waitForSelector('.run-header .badge[data-status="succeeded"]', { timeout: 180000 });
-    await page.waitForSelector("#settle-chart canvas");
-    assert.ok(await drawnPixels(page, "#settle-chart canvas") > 2000, "the settle history plot is blank");
+    await page.waitForSelector("#penetration-chart canvas");
+    assert.ok(await drawnPixels(page, "#penetration-chart canvas") > 2000, "the CI-depth plot is blank");
+    const chartText = await page.textContent("#penetration-chart");
+    assert.match(chartText, /measured mean/);
+    assert.match(chartText, /simulated trend/);
+    // The binned table: one row per measured depth within the push (0.01 and 0.02 m).
+    await page.waitForFunction(() => document.querySelectorAll("#penetration-table tbody tr").length === 2);
+    assert.match(await page.textContent("#penetration-table"), /field mean/);
     const summary = await page.textContent("#run-summary");
     assert.match(summary, /n_particles/);
-    assert.match(summary, /porosity/);
-    await page.waitForSelector('a[href$="/artifacts/settle.csv"]');
+    assert.match(summary, /mare_pct/);
+    await page.waitForSelector('a[href$="/artifacts/profile_binned.csv"]');
     await shot(page, "run");
 
     // The runs table shows it finished, with a full progress bar.

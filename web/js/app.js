@@ -158,6 +158,22 @@ function runsView(v) {
 }
 
 // -------------------------------------------------------------------------- run page
+// The result without the long arrays the type view plots (profiles, model rows, histories).
+const PLOTTED_KEYS = new Set(["profile", "binned", "models", "peaks", "files", "spec", "trend_coeffs"]);
+function briefResult(result) {
+  const out = {};
+  for (const [k, v] of Object.entries(result)) {
+    if (PLOTTED_KEYS.has(k)) continue;
+    if (k === "best" && v && typeof v === "object") {
+      out.best_parameters = v.parameters;
+      out.best_objective = v.objective;
+      continue;
+    }
+    out[k] = v;
+  }
+  return out;
+}
+
 function runView(v, id) {
   const header = h("div", { class: "run-header" });
   const summary = h("div", { id: "run-summary" });
@@ -184,7 +200,7 @@ function runView(v, id) {
         ` · elapsed ${fmtDuration(job.elapsed_s)}`, job.dataset_id ? [" · dataset ", datasetLink(job.dataset_id)] : []),
       h("div", { class: "actions" }, jobButtons(job, () => { location.hash = "#/jobs"; })));
     if (job.error) summary.replaceChildren(h("div", { class: "error-box" }, (job.error.field ? job.error.field + ": " : "") + job.error.message));
-    else if (job.result) summary.replaceChildren(keyValueTable(job.result));
+    else if (job.result) summary.replaceChildren(keyValueTable(briefResult(job.result)));
     else summary.replaceChildren(h("p", { class: "muted" }, "no result yet"));
     artifacts.replaceChildren(job.artifacts.length
       ? h("ul", { class: "files" }, job.artifacts.map((a) =>

@@ -6,7 +6,8 @@
 //                  +-sd band, optional simulated profiles, raw samples and a trend line
 //                  (dataset pages now; penetration and calibration runs later).
 //   historyChart   one or more series against a step/evaluation axis, optionally log-scaled
-//                  (settle history now; calibration objective against evaluation later).
+//                  (settle history; calibration objective against evaluation).
+//   xyChart        several (x, y) series on their own grids (shear curves, sweep results).
 
 /* global uPlot */
 
@@ -140,6 +141,37 @@ export function historyChart(el, options) {
                 grid: { show: false }, values: tickValues });
   }
   const opts = { ...sizeOf(el, height), scales, axes, series, legend: { live: true } };
+  el.innerHTML = "";
+  return followWidth(el, new uPlot(opts, data, el), height);
+}
+
+/**
+ * Several (x, y) series on their own x grids, put on one sorted grid (shear curves of each
+ * load, CI against area ratio per shape and height, the Mohr-Coulomb line through the peaks).
+ * options: { series: [{x, y, label, points: bool (markers only), dash: bool}], xLabel, yLabel,
+ *            logY: bool, height }
+ */
+export function xyChart(el, options) {
+  const height = options.height || 340;
+  const data = alignOnDepth(options.series.map((s) => ({ depth: s.x, value: s.y })));
+  const series = [{ label: options.xLabel || "x" }];
+  options.series.forEach((s, k) => {
+    const color = s.color || COLORS[k % COLORS.length];
+    const cfg = { label: s.label, stroke: color, width: 1.5, spanGaps: true };
+    if (s.points) Object.assign(cfg, { paths: () => null, points: { show: true, size: 7, fill: color } });
+    if (s.dash) cfg.dash = [6, 4];
+    series.push(cfg);
+  });
+  const opts = {
+    ...sizeOf(el, height),
+    scales: { x: { time: false }, y: { distr: options.logY ? 3 : 1 } },
+    axes: [
+      { scale: "x", label: options.xLabel || "x", labelSize: 20, values: tickValues },
+      { scale: "y", label: options.yLabel || "", labelSize: 20, size: 70, values: tickValues },
+    ],
+    series,
+    legend: { live: true },
+  };
   el.innerHTML = "";
   return followWidth(el, new uPlot(opts, data, el), height);
 }

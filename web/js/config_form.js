@@ -12,6 +12,9 @@ function leafInput(path, value) {
   if (typeof value === "boolean") {
     input = h("input", { type: "checkbox", id, "data-field": path, "data-kind": "boolean" });
     input.checked = value;
+  } else if (Array.isArray(value)) {
+    // A list of numbers or names (sweep.area_ratios, shear.normal_loads_n): comma-separated.
+    input = h("input", { type: "text", id, "data-field": path, "data-kind": "list", value: value.join(", ") });
   } else if (typeof value === "number") {
     // Text, not type=number: values such as 4e10 and 2.5e-3 must be typed as they are written.
     input = h("input", { type: "text", inputmode: "decimal", id, "data-field": path, "data-kind": "number",
@@ -28,9 +31,9 @@ function objectFields(path, obj) {
   const scalars = [], groups = [];
   for (const [key, value] of Object.entries(obj)) {
     const sub = path + "." + key;
-    if (Array.isArray(value) && value.every((v) => v && typeof v === "object")) groups.push(listGroup(sub, key, value));
+    if (Array.isArray(value) && value.length > 0 && value.every((v) => v && typeof v === "object")) groups.push(listGroup(sub, key, value));
     else if (value && typeof value === "object" && !Array.isArray(value)) groups.push(sectionGroup(sub, key, value));
-    else if (!Array.isArray(value)) scalars.push(leafInput(sub, value));
+    else if (value !== null) scalars.push(leafInput(sub, value));
   }
   return { scalars, groups };
 }
@@ -83,6 +86,15 @@ function readLeaf(input) {
       const n = Number(text);
       // An unparsable entry goes to the server as typed: its error then names this field.
       return text !== "" && Number.isFinite(n) ? n : text;
+    }
+    case "list": {
+      const text = input.value.trim();
+      if (text === "") return [];
+      return text.split(",").map((part) => {
+        const t = part.trim();
+        const n = Number(t);
+        return t !== "" && Number.isFinite(n) ? n : t;
+      });
     }
     default:
       return input.value;
