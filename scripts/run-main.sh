@@ -2,8 +2,8 @@
 # Installs what is missing, builds ConeDEM (Release) and runs the main job: the REST service
 # with its dashboard, on http://127.0.0.1:${PORT:-8080}/ (this machine only), with its SQLite
 # database and run files under var/. The first start (empty database) seeds it with the real
-# Eijkelkamp export as a dataset and a small settle job as the first queued job; it finishes a
-# few seconds after the start. Later starts keep what is there. Ctrl-C (or SIGTERM) stops it;
+# Eijkelkamp export as a dataset and a small penetration job against it as the first queued
+# job; it finishes well under a minute after the start. Later starts keep what is there. Ctrl-C (or SIGTERM) stops it;
 # a job still running then is re-queued at the next start.
 #   PORT=9000 scripts/run-main.sh
 set -euo pipefail
@@ -20,12 +20,15 @@ if [[ -f $export_file ]]; then
 else
   echo "run-main: $export_file not found; starting without the seed dataset" >&2
 fi
-# The demo run: ~400 particles, deposited and settled in a few seconds.
+# The demo run: ~900 bonded particles in a 5 cm box, the cone pushed 3 cm at 0.3 m/s and
+# compared with the seeded export at 0.01, 0.02 and 0.03 m.
 cat > var/seed_job.json <<'JSON'
-{"type": "settle",
+{"type": "penetration",
  "config": {"seed": 1,
-            "container": {"shape": "box", "side_m": 0.04, "height_m": 0.04},
-            "particles": {"radius_min_m": 0.0025, "radius_max_m": 0.003}}}
+            "container": {"shape": "box", "side_m": 0.05, "height_m": 0.06},
+            "particles": {"radius_min_m": 0.0025, "radius_max_m": 0.003},
+            "settle": {"ratio_target": 0.01},
+            "penetration": {"velocity_m_s": 0.3, "comparison_step_m": 0.005, "depth_m": 0.03}}}
 JSON
 seed+=(--seed-job var/seed_job.json)
 echo "run-main: dashboard at http://127.0.0.1:$port/ once the server says it is listening"

@@ -59,7 +59,7 @@ void seed_if_empty(ServiceApp& app, const std::string& dataset_file, const std::
         request.is_object() && request.value("type", nlohmann::json()).is_string()
             ? find_job_runner(request["type"].get<std::string>())
             : nullptr;
-    if (spec && spec->needs_dataset && !request.contains("dataset_id") && dataset_id) request["dataset_id"] = *dataset_id;
+    if (spec && spec->uses_dataset && !request.contains("dataset_id") && dataset_id) request["dataset_id"] = *dataset_id;
     const RunRecord run = app.jobs().submit(request);
     std::printf("seeded job %lld (%s) from %s\n", static_cast<long long>(run.id), to_string(run.type).c_str(),
                 job_file.c_str());

@@ -120,6 +120,7 @@ JobRunnerSpec penetration_runner() {
     summary["profile"] = penetration_profile(summary, in.work_dir);
     return summary;
   };
+  spec.uses_dataset = true;
   spec.curve_files = {"profile.csv"};
   return spec;
 }
@@ -165,6 +166,7 @@ JobRunnerSpec sweep_runner() {
     summary.erase("config");
     return summary;
   };
+  spec.uses_dataset = true;
   spec.curve_files = {"sweep.csv"};
   return spec;
 }
@@ -172,6 +174,7 @@ JobRunnerSpec sweep_runner() {
 JobRunnerSpec calibration_runner() {
   JobRunnerSpec spec;
   spec.needs_dataset = true;
+  spec.uses_dataset = true;
   spec.records_iterations = true;
   spec.validate = [](const nlohmann::json& config, bool) {
     validate_penetration(calibration_scenario_from_json(config));

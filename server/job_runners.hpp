@@ -43,6 +43,8 @@ struct JobRunnerSpec {
   // Throws Cancelled when input.cancel was raised.
   std::function<nlohmann::json(const JobInput&)> run;
   bool needs_dataset = false;
+  // Whether a dataset, when given, is compared against (penetration, sweep, calibration).
+  bool uses_dataset = false;
 
   // Optional: the fully resolved config stored with the run (every default filled in).
   // Empty: the config is stored as submitted.

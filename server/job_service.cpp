@@ -243,6 +243,7 @@ json JobService::job_types() const {
   for (const auto& [name, spec] : job_runners()) {
     types.push_back({{"type", name},
                      {"needs_dataset", spec.needs_dataset},
+                     {"uses_dataset", spec.uses_dataset},
                      {"has_curves", !spec.curve_files.empty()},
                      {"records_iterations", spec.records_iterations}});
   }
