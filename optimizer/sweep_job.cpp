@@ -5,10 +5,10 @@
 #include <cstdio>
 #include <fstream>
 #include <mutex>
-#include <thread>
 
 #include "optimizer/penetration_job.hpp"
 #include "solver/output.hpp"
+#include "solver/parallel.hpp"
 #include "solver/penetration.hpp"
 
 namespace conedem {
@@ -57,63 +57,44 @@ json sweep_job(const Scenario& base, const std::optional<MeasuredProfile>& data,
   if (files) ensure_directory(ctx.out_dir + "/models");
   std::vector<json> rows(models.size());
   std::vector<double> fraction(models.size(), 0.0);
-  std::mutex mu;
-  size_t next = 0;
-  std::exception_ptr failure;
-  auto worker = [&]() {
-    for (;;) {
-      size_t k;
-      {
-        std::lock_guard<std::mutex> lock(mu);
-        if (next >= models.size() || failure) return;
-        k = next++;
-      }
-      try {
-        const SweepModel& m = models[k];
-        RunContext sub;
-        if (files) sub.out_dir = ctx.out_dir + "/models/" + m.name;
-        sub.cancel = ctx.cancel;
-        sub.progress = [&, k](const Progress& p) {
-          std::lock_guard<std::mutex> lock(mu);
-          fraction[k] = p.fraction;
-          double total = 0.0;
-          for (double f : fraction) total += f;
-          if (ctx.progress) ctx.progress({total / models.size(), "sweep", models[k].name + ": " + p.message});
-        };
-        const auto tm = std::chrono::steady_clock::now();
-        json summary = penetration_job(m.scenario, data, sub, sample_cache_dir);
-        json row{{"model", m.name},
-                 {"shape", m.shape},
-                 {"side_m", m.shape == "box" ? json(m.scenario.container.side_m) : json(nullptr)},
-                 {"diameter_m", m.shape == "cylinder" ? json(m.scenario.container.diameter_m) : json(nullptr)},
-                 {"height_m", m.height_m},
-                 {"area_ratio", m.area_ratio},
-                 {"height_ratio", summary["height_ratio"]},
-                 {"n_particles", summary["n_particles"]},
-                 {"porosity", summary["porosity"]},
-                 {"ci_trend_mpa_at", summary["ci_mpa_at"]},
-                 {"mean_tip_contacts", summary["mean_tip_contacts"]},
-                 {"wall_s", std::chrono::duration<double>(std::chrono::steady_clock::now() - tm).count()}};
-        if (data) {
-          row["mean_error_pct"] = summary["mean_error_pct"];
-          row["mare_pct"] = summary["mare_pct"];
-        }
-        std::lock_guard<std::mutex> lock(mu);
-        rows[k] = row;
-        fraction[k] = 1.0;
-      } catch (...) {
-        std::lock_guard<std::mutex> lock(mu);
-        if (!failure) failure = std::current_exception();
-      }
+  std::mutex mu;  // guards rows, fraction and the progress callback
+  parallel_for_index(models.size(), base.sweep.parallel, [&](size_t k) {
+    const SweepModel& m = models[k];
+    RunContext sub;
+    if (files) sub.out_dir = ctx.out_dir + "/models/" + m.name;
+    sub.cancel = ctx.cancel;
+    sub.progress = [&, k](const Progress& p) {
+      std::lock_guard<std::mutex> lock(mu);
+      fraction[k] = p.fraction;
+      double total = 0.0;
+      for (double f : fraction) total += f;
+      if (ctx.progress) ctx.progress({total / models.size(), "sweep", models[k].name + ": " + p.message});
+    };
+    const auto tm = std::chrono::steady_clock::now();
+    json summary = penetration_job(m.scenario, data, sub, sample_cache_dir);
+    json row{{"model", m.name},
+             {"shape", m.shape},
+             {"side_m", m.shape == "box" ? json(m.scenario.container.side_m) : json(nullptr)},
+             {"diameter_m", m.shape == "cylinder" ? json(m.scenario.container.diameter_m) : json(nullptr)},
+             {"height_m", m.height_m},
+             {"area_ratio", m.area_ratio},
+             {"height_ratio", summary["height_ratio"]},
+             {"n_particles", summary["n_particles"]},
+             {"porosity", summary["porosity"]},
+             {"ci_trend_mpa_at", summary["ci_mpa_at"]},
+             {"mean_tip_contacts", summary["mean_tip_contacts"]},
+             {"max_tip_contacts", summary["max_tip_contacts"]},
+             {"binned", summary["binned"]},
+             {"steps", summary["steps"]},
+             {"wall_s", std::chrono::duration<double>(std::chrono::steady_clock::now() - tm).count()}};
+    if (data) {
+      row["mean_error_pct"] = summary["mean_error_pct"];
+      row["mare_pct"] = summary["mare_pct"];
     }
-  };
-  const int hw = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
-  const int n_threads = std::min<int>(static_cast<int>(models.size()), base.sweep.parallel > 0 ? base.sweep.parallel : hw);
-  std::vector<std::thread> pool;
-  for (int t = 1; t < n_threads; ++t) pool.emplace_back(worker);
-  worker();
-  for (auto& t : pool) t.join();
-  if (failure) std::rethrow_exception(failure);
+    std::lock_guard<std::mutex> lock(mu);
+    rows[k] = row;
+    fraction[k] = 1.0;
+  });
 
   json summary{{"models", rows},
                {"n_models", models.size()},

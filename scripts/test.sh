@@ -14,4 +14,4 @@ browser=tests/browser
 if [[ ! -f $browser/node_modules/.package-lock.json || $browser/package-lock.json -nt $browser/node_modules/.package-lock.json ]]; then
   (cd "$browser" && npm ci --no-audit --no-fund --loglevel=error)
 fi
-(cd "$browser" && node --test dashboard.test.mjs)  # uses build/conedem
+(cd "$browser" && node --test dashboard.test.mjs run_views.test.mjs)  # uses build/conedem

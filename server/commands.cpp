@@ -2,6 +2,7 @@
 
 #include <cstdio>
 #include <filesystem>
+#include <functional>
 #include <iostream>
 #include <map>
 
@@ -88,6 +89,25 @@ int cmd_defaults(int argc, char** argv) {
   return 0;
 }
 
+namespace {
+
+// The common tail of the run commands: a fresh output folder, a progress printer (silent with
+// --quiet), the run, then its summary on stdout without the keys named in `drop` (the resolved
+// config, which summary.json holds, and long arrays).
+int run_printing_summary(const Args& args, const std::string& out, const std::function<json(const RunContext&)>& run,
+                         std::initializer_list<const char*> drop = {"config"}) {
+  check_out_dir(out);
+  ProgressPrinter printer(args.has("quiet"));
+  RunContext ctx{out, [&](const Progress& p) { printer(p); }, nullptr};
+  json summary = run(ctx);
+  printer.finish();
+  for (const char* key : drop) summary.erase(key);
+  std::printf("%s\n", summary.dump(2).c_str());
+  return 0;
+}
+
+}  // namespace
+
 int cmd_settle(int argc, char** argv) {
   Args args(argc, argv, 2, {"config", "out"}, {"quiet"});
   if (args.help()) {
@@ -103,19 +123,17 @@ int cmd_settle(int argc, char** argv) {
     return 0;
   }
   const Scenario s = load_scenario(args.get("config"));
-  const std::string out = args.require("out");
-  check_out_dir(out);
-  ProgressPrinter printer(args.has("quiet"));
-  RunContext ctx{out, [&](const Progress& p) { printer(p); }, nullptr};
-  const json summary = run_settle(s, ctx);
-  printer.finish();
-  json brief = summary;
-  brief.erase("config");
-  std::printf("%s\n", brief.dump(2).c_str());
-  return 0;
+  return run_printing_summary(args, args.require("out"), [&](const RunContext& ctx) { return run_settle(s, ctx); });
 }
 
 namespace {
+
+// --paper-rate (0.01 m/s, the default) or --fast (0.03 m/s), overriding the config.
+void apply_rate_flags(const Args& args, Scenario& s) {
+  if (args.has("paper-rate") && args.has("fast")) throw UsageError("--paper-rate and --fast exclude each other");
+  if (args.has("paper-rate")) s.penetration.velocity_m_s = 0.01;
+  if (args.has("fast")) s.penetration.velocity_m_s = 0.03;
+}
 
 // --data PROFILE [--data-format F]: the measured profile, checked against the penetration depth.
 std::optional<MeasuredProfile> load_data_option(const Args& args, const Scenario& s) {
@@ -136,10 +154,10 @@ std::optional<MeasuredProfile> load_data_option(const Args& args, const Scenario
 }  // namespace
 
 int cmd_sweep(int argc, char** argv) {
-  Args args(argc, argv, 2, {"config", "out", "data", "data-format", "cache"}, {"quiet", "paper-rate"});
+  Args args(argc, argv, 2, {"config", "out", "data", "data-format", "cache"}, {"quiet", "paper-rate", "fast"});
   if (args.help()) {
     std::printf(
-        "usage: conedem sweep --config FILE --out DIR [--data PROFILE] [--paper-rate] [--cache DIR] [--quiet]\n\n"
+        "usage: conedem sweep --config FILE --out DIR [--data PROFILE] [--paper-rate|--fast] [--cache DIR] [--quiet]\n\n"
         "Runs the penetration test for every model of the scenario's 'sweep' section (shapes x\n"
         "area_ratios x heights_m; default the paper's grid: box and cylinder x 18, 32, 50, 72, 98 x\n"
         "0.20, 0.25, 0.30, 0.35 m), models in parallel (sweep.parallel, 0 = one per core), settled\n"
@@ -148,25 +166,20 @@ int cmd_sweep(int argc, char** argv) {
     return 0;
   }
   Scenario s = load_scenario(args.get("config"));
-  if (args.has("paper-rate")) s.penetration.velocity_m_s = 0.01;
+  apply_rate_flags(args, s);
   sweep_models(s);  // validates every model before anything runs
   const std::optional<MeasuredProfile> data = load_data_option(args, s);
   const std::string out = args.require("out");
-  check_out_dir(out);
-  ProgressPrinter printer(args.has("quiet"));
-  RunContext ctx{out, [&](const Progress& p) { printer(p); }, nullptr};
-  json summary = sweep_job(s, data, ctx, args.get("cache", out + "/sample_cache"));
-  printer.finish();
-  summary.erase("config");
-  std::printf("%s\n", summary.dump(2).c_str());
-  return 0;
+  return run_printing_summary(
+      args, out, [&](const RunContext& ctx) { return sweep_job(s, data, ctx, args.get("cache", out + "/sample_cache")); },
+      {"config", "models"});
 }
 
 int cmd_penetrate(int argc, char** argv) {
-  Args args(argc, argv, 2, {"config", "out", "data", "data-format", "cache"}, {"quiet", "paper-rate"});
+  Args args(argc, argv, 2, {"config", "out", "data", "data-format", "cache"}, {"quiet", "paper-rate", "fast"});
   if (args.help()) {
     std::printf(
-        "usage: conedem penetrate --config FILE --out DIR [--data PROFILE] [--paper-rate] [--cache DIR] [--quiet]\n\n"
+        "usage: conedem penetrate --config FILE --out DIR [--data PROFILE] [--paper-rate|--fast] [--cache DIR] [--quiet]\n\n"
         "Prepares (or reuses) the settled sample, installs the layered bonds and pushes the cone\n"
         "(scenario key 'penetration') to the target depth. Writes DIR/profile.csv (raw samples:\n"
         "depth_m, cone_force_n, shaft_force_n, ci_mpa, n_tip_contacts), DIR/profile_binned.csv\n"
@@ -175,24 +188,18 @@ int cmd_penetrate(int argc, char** argv) {
         "contact_forces.vtu).\n"
         "  --data PROFILE    measured profile (CSV depth_m,ci_mpa[,sd_mpa,n], JSON or Eijkelkamp export)\n"
         "  --data-format F   csv|json|eijkelkamp (default: detected)\n"
-        "  --paper-rate      the paper's 0.01 m/s instead of the fast default velocity\n"
+        "  --paper-rate      the paper's 0.01 m/s (the default) whatever the config says\n"
+        "  --fast            0.03 m/s: 3x fewer steps, CI 20-29 % high (docs/penetration.md, rate study)\n"
         "  --cache DIR       settled-sample cache (reused when the packing inputs match)\n");
     return 0;
   }
   Scenario s = load_scenario(args.get("config"));
-  if (args.has("paper-rate")) s.penetration.velocity_m_s = 0.01;
+  apply_rate_flags(args, s);
   validate_penetration(s);
   const std::optional<MeasuredProfile> data = load_data_option(args, s);
-  const std::string out = args.require("out");
-  check_out_dir(out);
-  ProgressPrinter printer(args.has("quiet"));
-  RunContext ctx{out, [&](const Progress& p) { printer(p); }, nullptr};
-  json summary = penetration_job(s, data, ctx, args.get("cache"));
-  printer.finish();
-  summary.erase("config");
-  summary.erase("binned");
-  std::printf("%s\n", summary.dump(2).c_str());
-  return 0;
+  return run_printing_summary(
+      args, args.require("out"), [&](const RunContext& ctx) { return penetration_job(s, data, ctx, args.get("cache")); },
+      {"config", "binned"});
 }
 
 int cmd_shear(int argc, char** argv) {
@@ -209,15 +216,7 @@ int cmd_shear(int argc, char** argv) {
   }
   const Scenario s = load_scenario(args.get("config"));
   validate_shear(s);
-  const std::string out = args.require("out");
-  check_out_dir(out);
-  ProgressPrinter printer(args.has("quiet"));
-  RunContext ctx{out, [&](const Progress& p) { printer(p); }, nullptr};
-  json summary = run_shear(s, ctx);
-  printer.finish();
-  summary.erase("config");
-  std::printf("%s\n", summary.dump(2).c_str());
-  return 0;
+  return run_printing_summary(args, args.require("out"), [&](const RunContext& ctx) { return run_shear(s, ctx); });
 }
 
 int cmd_bench(int argc, char** argv) {

@@ -4,6 +4,7 @@
 #include <cmath>
 
 #include "solver/world.hpp"
+#include "solver/tangent_plane.hpp"
 
 namespace conedem {
 
@@ -32,20 +33,6 @@ BondCounts BondList::counts() const {
 
 void BondList::clear() { *this = BondList{}; }
 
-namespace {
-
-// Keep a vector quantity of the bond plane in the current plane (same rule as the contact shear
-// force: turn with the mean spin about the normal, project, keep the magnitude).
-inline void rotate_in_plane(Vec3& v, const Vec3& n, double twist_angle) {
-  const double mag2 = v.squaredNorm();
-  if (mag2 == 0.0) return;
-  v += twist_angle * n.cross(v);
-  v -= v.dot(n) * n;
-  const double new2 = v.squaredNorm();
-  if (new2 > 0.0) v *= std::sqrt(mag2 / new2);
-}
-
-}  // namespace
 
 bool World::bond_one(size_t k, Vec3& f_j, Vec3& t_i, Vec3& t_j) {
   BondList& b = bonds;
@@ -76,10 +63,10 @@ bool World::bond_one(size_t k, Vec3& f_j, Vec3& t_i, Vec3& t_j) {
   double& mt = b.mt[k];
   Vec3& mb = b.mb[k];
   fn += pr.kn_pa_m * area * vn * dt;  // separating -> tension
-  rotate_in_plane(fs, n, spin);
+  rotate_in_tangent_plane(fs, n, spin);
   fs -= pr.ks_pa_m * area * dt * vt;
   mt -= pr.ks_pa_m * polar * w_twist * dt;
-  rotate_in_plane(mb, n, spin);
+  rotate_in_tangent_plane(mb, n, spin);
   mb -= pr.kn_pa_m * inertia * dt * w_bend;
 
   const double sigma = fn / area + beta * mb.norm() * rb / inertia;

@@ -114,7 +114,9 @@ struct PenetrationConfig {
   double apex_angle_deg = 60.0;
   double projected_area_m2 = 2e-4;  // base diameter 15.96 mm
   double shaft_diameter_m = 0.010;  // probing rod (assumed 10 mm; see docs/penetration.md)
-  double velocity_m_s = 0.1;        // fast default; the paper's 0.01 m/s is --paper-rate
+  // The paper's rate. bench/rate_study.sh (docs/penetration.md) found no faster rate within the
+  // seed-to-seed spread: 0.03 m/s (--fast) reads CI 20-29 % high, 0.1 m/s 65-90 % high.
+  double velocity_m_s = 0.01;
   double depth_m = 0.15;
   double tool_kn_n_m = 2.0e6;       // soil-metal contact (in series with the ball's)
   double tool_ks_n_m = 2.0e6;

@@ -6,10 +6,10 @@
 #include <cstdio>
 #include <fstream>
 #include <mutex>
-#include <thread>
 
 #include "solver/analysis.hpp"
 #include "solver/output.hpp"
+#include "solver/parallel.hpp"
 
 namespace conedem {
 
@@ -191,47 +191,25 @@ json run_shear(const Scenario& s_in, const RunContext& ctx) {
   const auto& loads = s.shear.normal_loads_n;
   std::vector<ShearCurve> curves(loads.size());
   std::vector<double> fraction(loads.size(), 0.0);
-  std::mutex mu;
-  size_t next = 0;
-  std::exception_ptr failure;
-  auto worker = [&]() {
-    for (;;) {
-      size_t k;
-      {
-        std::lock_guard<std::mutex> lock(mu);
-        if (next >= loads.size() || failure) return;
-        k = next++;
-      }
-      try {
-        auto write_state = [&, k](const World& end) {
-          if (ctx.out_dir.empty() || !s.output.vtu) return;
-          const std::string tag = ctx.out_dir + "/shear_" + std::to_string(std::llround(loads[k])) + "N";
-          VtuSeries series(ctx.out_dir, "shear_" + std::to_string(std::llround(loads[k])) + "N_particles");
-          series.write_frame(end, bond_fields(end));
-          write_bonds_vtu(tag + "_bonds.vtu", end);
-        };
-        curves[k] = shear_one_load(specimen, s, loads[k], ctx.cancel, [&, k](double f) {
-          std::lock_guard<std::mutex> lock(mu);
-          fraction[k] = f;
-          double total = 0.0;
-          for (double x : fraction) total += x;
-          if (ctx.progress)
-            ctx.progress({0.3 + 0.7 * total / loads.size(), "shear",
-                          std::to_string(static_cast<int>(loads[k])) + " N: " + std::to_string(static_cast<int>(100 * f)) + " %"});
-        }, write_state);
-      } catch (...) {
-        std::lock_guard<std::mutex> lock(mu);
-        if (!failure) failure = std::current_exception();
-      }
-    }
-  };
-  const int hw = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
-  const int n_threads = std::min<int>(static_cast<int>(loads.size()), s.shear.parallel > 0 ? s.shear.parallel : hw);
-  std::vector<std::thread> pool;
-  for (int t = 1; t < n_threads; ++t) pool.emplace_back(worker);
-  worker();
-  for (auto& t : pool) t.join();
-  if (failure) std::rethrow_exception(failure);
+  std::mutex mu;  // guards fraction and the progress callback
+  parallel_for_index(loads.size(), s.shear.parallel, [&](size_t k) {
+    auto write_state = [&, k](const World& end) {
+      if (ctx.out_dir.empty() || !s.output.vtu) return;
+      const std::string tag = ctx.out_dir + "/shear_" + std::to_string(std::llround(loads[k])) + "N";
+      VtuSeries series(ctx.out_dir, "shear_" + std::to_string(std::llround(loads[k])) + "N_particles");
+      series.write_frame(end, bond_fields(end));
+      write_bonds_vtu(tag + "_bonds.vtu", end);
+    };
+    curves[k] = shear_one_load(specimen, s, loads[k], ctx.cancel, [&, k](double f) {
+      std::lock_guard<std::mutex> lock(mu);
+      fraction[k] = f;
+      double total = 0.0;
+      for (double x : fraction) total += x;
+      if (ctx.progress)
+        ctx.progress({0.3 + 0.7 * total / loads.size(), "shear",
+                      std::to_string(static_cast<int>(loads[k])) + " N: " + std::to_string(static_cast<int>(100 * f)) + " %"});
+    }, write_state);
+  });
 
   const double area = s.shear.box_side_m * s.shear.box_side_m;
   json peaks = json::array();

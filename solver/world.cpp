@@ -12,6 +12,8 @@
 #include <omp.h>
 #endif
 
+#include "solver/tangent_plane.hpp"
+
 namespace conedem {
 
 static_assert(sizeof(Vec3) == 3 * sizeof(double), "Vec3 must be three packed doubles");
@@ -21,19 +23,6 @@ namespace {
 inline double series(double a, double b) { return (a > 0.0 && b > 0.0) ? a * b / (a + b) : 0.0; }
 
 inline double sgn(double x) { return (x > 0.0) - (x < 0.0); }
-
-// Keep the stored shear force in the current tangent plane: rotate it with the pair's mean spin
-// about the normal (small-angle), project it onto the plane, and restore its magnitude, so that a
-// rigid rotation of the pair changes neither its magnitude nor its orientation relative to the
-// pair (objectivity).
-inline void rotate_shear(Vec3& fs, const Vec3& n, double twist_angle) {
-  const double mag2 = fs.squaredNorm();
-  if (mag2 == 0.0) return;
-  fs += twist_angle * n.cross(fs);
-  fs -= fs.dot(n) * n;
-  const double new2 = fs.squaredNorm();
-  if (new2 > 0.0) fs *= std::sqrt(mag2 / new2);
-}
 
 inline uint64_t pair_key(int32_t i, int32_t j) {
   return (static_cast<uint64_t>(static_cast<uint32_t>(i)) << 32) | static_cast<uint32_t>(j);
@@ -63,7 +52,7 @@ CONEDEM_PAIR_LAW_CLONES void pair_law(PairBatch& b, int m, double dt) {
   }
   // Relative velocity at the contact point (the middle of the overlap: a rigid motion of the pair
   // gives zero there), normal force, and the stored shear force turned with the contact plane
-  // (rotate_shear) up to its rescaling.
+  // (rotate_in_tangent_plane) up to its rescaling.
 #pragma omp simd
   for (int q = 0; q < m; ++q) {
     const double nx = b.dx[q], ny = b.dy[q], nz = b.dz[q];
@@ -565,7 +554,7 @@ void World::sweep_partition(int t) {
         if constexpr (kShearDash) cs = 2.0 * zeta_s * std::sqrt(m_eff * pp.ks);
       }
       Vec3 fs = wall_contacts.shear[wp];
-      rotate_shear(fs, n, angvel[i].dot(n) * 0.5 * dt);
+      rotate_in_tangent_plane(fs, n, angvel[i].dot(n) * 0.5 * dt);
       fs -= pp.ks * dt * vt;
       const double fs_max = pp.mu * std::abs(fn);
       const double fs2 = fs.squaredNorm();

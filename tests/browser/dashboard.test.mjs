@@ -3,28 +3,16 @@
 // export, checks the dataset page's CI-depth plot and table, submits a small penetration job
 // with that dataset through the form (first with a bad value, whose error must appear next to
 // its field), waits for it to finish, and checks the run page's plot, its binned table and the
-// runs table. No console errors are
-// allowed, except the one the deliberate bad submission causes.
-//
-// Environment: CONEDEM_BINARY (default ../../build/conedem), CHROMIUM (default
-// /usr/bin/chromium), CONEDEM_BROWSER_SHOTS (a folder for screenshots; none by default).
-import { spawn } from "node:child_process";
-import { mkdtempSync, mkdirSync, rmSync, existsSync } from "node:fs";
+// runs table. No console errors are allowed, except the one the deliberate bad submission
+// causes. Environment: see harness.mjs.
+import { mkdtempSync, rmSync, existsSync } from "node:fs";
 import { tmpdir } from "node:os";
-import { dirname, join, resolve } from "node:path";
-import { fileURLToPath } from "node:url";
+import { join } from "node:path";
 import assert from "node:assert/strict";
 import { test } from "node:test";
-import { chromium } from "playwright-core";
+import { binary, chromiumPath, drawnPixels, exportFile, launchBrowser, shot, startServer, stopServer } from "./harness.mjs";
 
-const here = dirname(fileURLToPath(import.meta.url));
-const root = resolve(here, "../..");
-const binary = process.env.CONEDEM_BINARY || join(root, "build/conedem");
-const chromiumPath = process.env.CHROMIUM || "/usr/bin/chromium";
-const exportFile = resolve(root, "../shared/data/eijkelkamp/harper_adams_2026-01-22.txt");
-const shots = process.env.CONEDEM_BROWSER_SHOTS || "";
-
-// The job the form submits: a penetration of a ~200-particle bonded box, 20 mm at 0.3 m/s,
+// The job the form submits: a penetration of a ~800-particle bonded box, 20 mm at 0.3 m/s,
 // compared with the uploaded export at its 0.01 and 0.02 m depths (seconds to a minute).
 const SMALL_JOB = {
   type: "penetration",
@@ -41,59 +29,13 @@ const SMALL_JOB = {
   unchecked: ["config.output.vtu"],
 };
 
-function startServer(dir) {
-  return new Promise((resolvePort, reject) => {
-    const child = spawn(binary, ["serve", "--port", "0", "--db", join(dir, "conedem.db"), "--data-dir",
-                                 join(dir, "runs"), "--quiet"], { stdio: ["ignore", "pipe", "pipe"] });
-    let output = "";
-    const timer = setTimeout(() => reject(new Error("server did not start:\n" + output)), 30000);
-    const onData = (chunk) => {
-      output += chunk;
-      const m = output.match(/listening on http:\/\/127\.0\.0\.1:(\d+)\//);
-      if (m) {
-        clearTimeout(timer);
-        resolvePort({ child, port: Number(m[1]), output: () => output });
-      }
-    };
-    child.stdout.on("data", onData);
-    child.stderr.on("data", onData);
-    child.on("exit", (code) => {
-      clearTimeout(timer);
-      reject(new Error("server exited with " + code + ":\n" + output));
-    });
-  });
-}
-
-// Pixels drawn on a uPlot canvas: a plot that failed to draw is blank.
-async function drawnPixels(page, selector) {
-  return page.$eval(selector, (canvas) => {
-    const ctx = canvas.getContext("2d");
-    const { data } = ctx.getImageData(0, 0, canvas.width, canvas.height);
-    let n = 0;
-    for (let k = 3; k < data.length; k += 4) if (data[k] !== 0) n++;
-    return n;
-  });
-}
-
-async function shot(page, name) {
-  if (!shots) return;
-  mkdirSync(shots, { recursive: true });
-  await page.screenshot({ path: join(shots, name + ".png"), fullPage: true });
-}
-
 test("dashboard: upload the Eijkelkamp export, submit a job, see plots and tables", { timeout: 240000 }, async () => {
   assert.ok(existsSync(binary), "no conedem binary at " + binary + " (build first)");
   assert.ok(existsSync(chromiumPath), "no Chromium at " + chromiumPath + " (scripts/install-deps.sh --test)");
   const dir = mkdtempSync(join(tmpdir(), "conedem-browser-"));
   const server = await startServer(dir);
   const base = "http://127.0.0.1:" + server.port + "/";
-  const context = await chromium.launchPersistentContext(join(dir, "profile"), {
-    executablePath: chromiumPath,
-    headless: true,
-    args: ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-           "--disable-background-networking", "--disable-component-update", "--disable-sync"],
-    viewport: { width: 1280, height: 900 },
-  });
+  const context = await launchBrowser(dir);
   const consoleErrors = [];
   let expectRejection = false;
   try {
@@ -179,11 +121,7 @@ test("dashboard: upload the Eijkelkamp export, submit a job, see plots and table
     assert.deepEqual(consoleErrors, [], "console errors:\n" + consoleErrors.join("\n"));
   } finally {
     await context.close();
-    server.child.kill("SIGTERM");
-    await new Promise((r) => {
-      const t = setTimeout(() => { server.child.kill("SIGKILL"); r(); }, 10000);
-      server.child.on("exit", () => { clearTimeout(t); r(); });
-    });
+    await stopServer(server);
     rmSync(dir, { recursive: true, force: true });
   }
 });
