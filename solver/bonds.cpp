@@ -8,7 +8,7 @@
 
 namespace conedem {
 
-void BondList::add(int32_t a, int32_t b, uint8_t layer_index, double bond_radius) {
+void BondList::add(int32_t a, int32_t b, uint8_t layer_index, double bond_radius, double strength_factor) {
   if (a > b) std::swap(a, b);
   i.push_back(a);
   j.push_back(b);
@@ -19,6 +19,7 @@ void BondList::add(int32_t a, int32_t b, uint8_t layer_index, double bond_radius
   fs.push_back(Vec3::Zero());
   mt.push_back(0.0);
   mb.push_back(Vec3::Zero());
+  strength_scale.push_back(strength_factor);
 }
 
 BondCounts BondList::counts() const {
@@ -71,10 +72,12 @@ bool World::bond_one(size_t k, Vec3& f_j, Vec3& t_i, Vec3& t_j) {
 
   const double sigma = fn / area + beta * mb.norm() * rb / inertia;
   const double tau = fs.norm() / area + beta * std::abs(mt) * rb / polar;
-  double tau_c = pr.shear_strength_pa;
-  if (b.mohr_coulomb) tau_c = std::max(0.0, pr.shear_strength_pa - (fn / area) * pr.tan_friction);
-  if (sigma >= pr.tensile_strength_pa || tau >= tau_c) {
-    b.state[k] = sigma >= pr.tensile_strength_pa ? kBondBrokenTension : kBondBrokenShear;
+  const double scale = b.strength_scale[k];
+  const double sigma_c = pr.tensile_strength_pa * scale;
+  double tau_c = pr.shear_strength_pa * scale;
+  if (b.mohr_coulomb) tau_c = std::max(0.0, tau_c - (fn / area) * pr.tan_friction);
+  if (sigma >= sigma_c || tau >= tau_c) {
+    b.state[k] = sigma >= sigma_c ? kBondBrokenTension : kBondBrokenShear;
     fn = 0.0;
     fs.setZero();
     mt = 0.0;

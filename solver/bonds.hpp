@@ -33,12 +33,15 @@ struct BondList {
   std::vector<Vec3> fs;         // shear force on j (N), in the bond plane
   std::vector<double> mt;       // twisting moment on j about the normal (N m)
   std::vector<Vec3> mb;         // bending moment on j (N m), in the bond plane
+  // Multiplies the layer's tensile and shear strength for this bond (1 by default): depth
+  // effects such as a compacted layer or a strength gradient (solver/effects.hpp).
+  std::vector<double> strength_scale;
   std::vector<BondLayerProps> props;
   double moment_factor = 1.0;   // beta: weight of the moments in the peripheral stresses
   bool mohr_coulomb = false;    // shear strength = c - sigma tan(phi) instead of constant
 
   size_t size() const { return i.size(); }
-  void add(int32_t a, int32_t b, uint8_t layer_index, double bond_radius);
+  void add(int32_t a, int32_t b, uint8_t layer_index, double bond_radius, double strength_factor = 1.0);
   BondCounts counts() const;
   void clear();
 };

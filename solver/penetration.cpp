@@ -60,8 +60,17 @@ PenetrationRun push_cone(World& w, const Scenario& s, double surface_m, std::ato
   const auto t0 = std::chrono::steady_clock::now();
   const PenetrationConfig& pc = s.penetration;
   const PenetrometerGeometry g = penetrometer_geometry(pc);
-  while (w.materials.size() <= kToolMaterial) w.add_material({"tool", pc.tool_kn_n_m, pc.tool_ks_n_m, pc.tool_friction, 0.0});
-  w.materials[kToolMaterial] = {"tool", pc.tool_kn_n_m, pc.tool_ks_n_m, pc.tool_friction, 0.0};
+  // The tool's surface, with the soil-metal interface effect when it is on.
+  const ToolInterfaceEffect& ti = s.effects.tool_interface;
+  const Material tool{"tool", pc.tool_kn_n_m, pc.tool_ks_n_m, ti.enabled ? ti.friction : pc.tool_friction, 0.0,
+                      ti.enabled ? 1e3 * ti.adhesion_kpa : 0.0, /*own_friction=*/true};
+  while (w.materials.size() <= kToolMaterial) w.add_material(tool);
+  w.materials[kToolMaterial] = tool;
+  // Rolling resistance acts from the push on: the packing is the base model's, so that a
+  // calibration or a diagnosis compares effects on the same settled sample.
+  w.materials[kSoilMaterial].rolling_friction =
+      s.effects.rolling_resistance.enabled ? s.effects.rolling_resistance.coefficient : 0.0;
+  w.invalidate();
   const Vec3 apex(0.0, 0.0, surface_m);
   const double shaft_len = pc.depth_m + 0.05;
   const Vec3 v(0.0, 0.0, -pc.velocity_m_s);
@@ -287,6 +296,7 @@ PenetrationOutcome run_penetration(const Scenario& s, const RunContext& ctx, con
                      {"max_tip_contacts", tip_max},
                      {"inertial_number_median", inertial_median},
                      {"velocity_m_s", s.penetration.velocity_m_s},
+                     {"effects", s.effects.enabled()},
                      {"steps", out.run.steps},
                      {"dt_s", out.run.dt_s},
                      {"penetration_wall_s", out.run.wall_s}};

@@ -184,6 +184,12 @@ size_t install_layered_bonds(World& w, const Scenario& s, double surface_m) {
   const size_t n = w.install_bonds(gap, s.bonds.radius_multiplier, [&](const Vec3& mid) {
     return static_cast<uint8_t>(layer_index(s.layers, surface_m - mid.z()));
   });
+  // Depth effects (compacted layer, strength gradient) scale each bond's strengths.
+  if (s.effects.compacted_layer.enabled || s.effects.strength_gradient.enabled)
+    for (size_t k = 0; k < w.bonds.size(); ++k) {
+      const double mid_z = 0.5 * (w.p.pos[w.bonds.i[k]].z() + w.p.pos[w.bonds.j[k]].z());
+      w.bonds.strength_scale[k] = bond_strength_factor(s.effects, surface_m - mid_z);
+    }
   w.invalidate();
   return n;
 }

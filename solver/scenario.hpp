@@ -4,6 +4,7 @@
 #include <string>
 #include <vector>
 
+#include "solver/effects.hpp"
 #include "solver/schema.hpp"
 
 namespace conedem {
@@ -156,6 +157,7 @@ struct Scenario {
   ShearConfig shear;
   PenetrationConfig penetration;
   SweepConfig sweep;
+  EffectsConfig effects;  // candidate extensions, all off by default (solver/effects.hpp)
   json extra = json::object();  // sections owned by later modules, passed through verbatim
 
   double mean_radius_m() const { return 0.5 * (particles.radius_min_m + particles.radius_max_m); }
@@ -264,6 +266,35 @@ void describe(V& v, Scenario& s) {
     c.field("area_ratios", s.sweep.area_ratios, positive());
     c.field("heights_m", s.sweep.heights_m, positive());
     c.field("parallel", s.sweep.parallel, in_range(0, 256));
+  });
+  v.section("effects", [&](auto& e) {
+    auto range = [](const char* effect, const char* key) {
+      const EffectParameter& p = effect_parameter(effect, key);
+      return in_range(p.lower, p.upper);
+    };
+    EffectsConfig& x = s.effects;
+    e.section("rolling_resistance", [&](auto& c) {
+      c.field("enabled", x.rolling_resistance.enabled);
+      c.field("coefficient", x.rolling_resistance.coefficient, range("rolling_resistance", "coefficient"));
+    });
+    e.section("compacted_layer", [&](auto& c) {
+      c.field("enabled", x.compacted_layer.enabled);
+      c.field("top_depth_m", x.compacted_layer.top_depth_m, range("compacted_layer", "top_depth_m"));
+      c.field("thickness_m", x.compacted_layer.thickness_m, range("compacted_layer", "thickness_m"));
+      c.field("factor", x.compacted_layer.factor, range("compacted_layer", "factor"));
+      c.field("edge_m", x.compacted_layer.edge_m, range("compacted_layer", "edge_m"));
+      c.require(x.compacted_layer.edge_m <= x.compacted_layer.thickness_m, "edge_m",
+                "must not exceed effects.compacted_layer.thickness_m");
+    });
+    e.section("strength_gradient", [&](auto& c) {
+      c.field("enabled", x.strength_gradient.enabled);
+      c.field("per_m", x.strength_gradient.per_m, range("strength_gradient", "per_m"));
+    });
+    e.section("tool_interface", [&](auto& c) {
+      c.field("enabled", x.tool_interface.enabled);
+      c.field("friction", x.tool_interface.friction, range("tool_interface", "friction"));
+      c.field("adhesion_kpa", x.tool_interface.adhesion_kpa, range("tool_interface", "adhesion_kpa"));
+    });
   });
   v.section("output", [&](auto& c) {
     c.field("vtu", s.output.vtu);

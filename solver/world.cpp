@@ -191,9 +191,14 @@ void World::refresh_props() {
       PairProps& pp = pair_props_[a * n_materials_ + b];
       pp.kn = series(materials[a].kn_n_m, materials[b].kn_n_m);
       pp.ks = series(materials[a].ks_n_m, materials[b].ks_n_m);
-      pp.mu = std::min(materials[a].friction, materials[b].friction);
+      pp.mu = materials[a].own_friction   ? materials[a].friction
+              : materials[b].own_friction ? materials[b].friction
+                                          : std::min(materials[a].friction, materials[b].friction);
       pp.mu_roll = std::min(materials[a].rolling_friction, materials[b].rolling_friction);
+      pp.adhesion_pa = std::max(materials[a].adhesion_pa, materials[b].adhesion_pa);
     }
+  rolling_ = false;
+  for (const PairProps& pp : pair_props_) rolling_ = rolling_ || pp.mu_roll > 0.0;
 }
 
 void World::check_cancel() const {
@@ -423,7 +428,7 @@ struct Sink {
 
 }  // namespace
 
-template <bool kNormalDash, bool kShearDash>
+template <bool kNormalDash, bool kShearDash, bool kRolling>
 void World::sweep_partition(int t) {
   const PartitionPlan& pl = parts_[t];
   PartitionScratch& sc = scratch_[t];
@@ -523,9 +528,30 @@ void World::sweep_partition(int t) {
         const int32_t k = bk[q], i = bi[q], j = cj[k];
         shear[k] = Vec3(pb.sx[q], pb.sy[q], pb.sz[q]);
         const Vec3 f(pb.fx[q], pb.fy[q], pb.fz[q]);
+        Vec3 ti(pb.tix[q], pb.tiy[q], pb.tiz[q]), tj(pb.tjx[q], pb.tjy[q], pb.tjz[q]);
+        if constexpr (kRolling) {
+          // Rolling part (constant torque): mu_r R* |Fn| against the relative rolling
+          // (w_i - w_j in the contact plane), capped at what stops that rolling in one step,
+          // so the torque never reverses it (no chatter about zero).
+          const double mu_r = pair_props_[material[i] * n_materials_ + material[j]].mu_roll;
+          if (mu_r > 0.0) {
+            const Vec3 n(pb.dx[q], pb.dy[q], pb.dz[q]);
+            Vec3 w = angvel[i] - angvel[j];
+            w -= w.dot(n) * n;
+            const double wn = w.norm();
+            if (wn > 0.0) {
+              const double r_eff = pb.ri[q] * pb.rj[q] / (pb.ri[q] + pb.rj[q]);
+              const double inv_i = p.inv_inertia[i] + p.inv_inertia[j];
+              const double cap = inv_i > 0.0 ? wn / (inv_i * dt) : 0.0;
+              const Vec3 mr = (std::min(mu_r * r_eff * std::abs(pb.fn[q]), cap) / wn) * w;
+              ti += mr;  // torque[i] -= ti: -mr on i
+              tj += mr;  // +mr on j
+            }
+          }
+        }
         force[i] -= f;
-        torque[i] -= Vec3(pb.tix[q], pb.tiy[q], pb.tiz[q]);
-        sink.add(j, f, Vec3(pb.tjx[q], pb.tjy[q], pb.tjz[q]));
+        torque[i] -= ti;
+        sink.add(j, f, tj);
       }
     }
 
@@ -556,7 +582,8 @@ void World::sweep_partition(int t) {
       Vec3 fs = wall_contacts.shear[wp];
       rotate_in_tangent_plane(fs, n, angvel[i].dot(n) * 0.5 * dt);
       fs -= pp.ks * dt * vt;
-      const double fs_max = pp.mu * std::abs(fn);
+      // Adhesion adds c_a times the contact area 2 pi R delta to the slip limit.
+      const double fs_max = pp.mu * std::abs(fn) + pp.adhesion_pa * 2.0 * M_PI * radius[i] * overlap;
       const double fs2 = fs.squaredNorm();
       bool slipping = false;
       if (fs2 > fs_max * fs_max) {
@@ -640,7 +667,7 @@ void World::integrate_range(int t, int32_t i0, int32_t i1, bool add_spill) {
   scratch_[t].max_disp2 = max_d2;
 }
 
-template <bool kNormalDash, bool kShearDash>
+template <bool kNormalDash, bool kShearDash, bool kRolling>
 void World::run_sweep() {
   const int T = static_cast<int>(parts_.size());
   auto deferred = [&](int t) {
@@ -670,7 +697,7 @@ void World::run_sweep() {
         for (int t = tid; t < T; t += nth) bond_chunk(t);
 #pragma omp barrier
       }
-      for (int t = tid; t < T; t += nth) sweep_partition<kNormalDash, kShearDash>(t);
+      for (int t = tid; t < T; t += nth) sweep_partition<kNormalDash, kShearDash, kRolling>(t);
 #pragma omp barrier
       for (int t = tid; t < T; t += nth) deferred(t);
     }
@@ -679,7 +706,7 @@ void World::run_sweep() {
 #endif
   if (nb)
     for (int t = 0; t < T; ++t) bond_chunk(t);
-  for (int t = 0; t < T; ++t) sweep_partition<kNormalDash, kShearDash>(t);
+  for (int t = 0; t < T; ++t) sweep_partition<kNormalDash, kShearDash, kRolling>(t);
   for (int t = 0; t < T; ++t) deferred(t);
 }
 
@@ -688,12 +715,20 @@ void World::force_sweep() {
   const bool normal_dash = params.damping_normal_ratio > 0.0 || params.dashpot_normal_pp_n_s_m > 0.0 ||
                            params.dashpot_normal_pw_n_s_m > 0.0;
   const bool shear_dash = params.damping_shear_ratio > 0.0;
-  if (normal_dash) {
-    if (shear_dash) run_sweep<true, true>();
-    else run_sweep<true, false>();
+  if (rolling_) {
+    if (normal_dash) {
+      if (shear_dash) run_sweep<true, true, true>();
+      else run_sweep<true, false, true>();
+    } else {
+      if (shear_dash) run_sweep<false, true, true>();
+      else run_sweep<false, false, true>();
+    }
+  } else if (normal_dash) {
+    if (shear_dash) run_sweep<true, true, false>();
+    else run_sweep<true, false, false>();
   } else {
-    if (shear_dash) run_sweep<false, true>();
-    else run_sweep<false, false>();
+    if (shear_dash) run_sweep<false, true, false>();
+    else run_sweep<false, false, false>();
   }
   // Wall loads and the displacement since the last build, reduced in partition order.
   for (size_t w = 0; w < walls.size(); ++w) {
@@ -976,7 +1011,7 @@ void World::remove_particles(const std::vector<uint8_t>& flag) {
   for (size_t k = 0; k < bonds.size(); ++k) {
     const int a = map[bonds.i[k]], b = map[bonds.j[k]];
     if (a < 0 || b < 0) continue;
-    nb.add(a, b, bonds.layer[k], bonds.radius[k]);
+    nb.add(a, b, bonds.layer[k], bonds.radius[k], bonds.strength_scale[k]);
     const size_t q = nb.size() - 1;
     nb.state[q] = bonds.state[k];
     nb.fn[q] = bonds.fn[k];
@@ -1060,7 +1095,9 @@ void World::sort_spatially() {
 
 namespace {
 
-constexpr char kMagic[8] = {'C', 'D', 'E', 'M', 'C', 'K', 'P', '2'};
+// Version 3 added the per-bond strength scale; version 2 files load with a scale of 1.
+constexpr char kMagic[8] = {'C', 'D', 'E', 'M', 'C', 'K', 'P', '3'};
+constexpr char kMagicV2[8] = {'C', 'D', 'E', 'M', 'C', 'K', 'P', '2'};
 constexpr char kExtraTag[8] = {'C', 'D', 'E', 'M', 'X', 'T', 'R', '1'};
 
 struct Writer {
@@ -1129,12 +1166,16 @@ void wall_fields(A& a, W& w) {
 }
 
 template <class A, class M>
-void material_fields(A& a, M& m) {
+void material_fields(A& a, M& m, bool with_adhesion = true) {
   a.str(m.name);
   a.pod(m.kn_n_m);
   a.pod(m.ks_n_m);
   a.pod(m.friction);
   a.pod(m.rolling_friction);
+  if (with_adhesion) {  // since checkpoint version 3
+    a.pod(m.adhesion_pa);
+    a.pod(m.own_friction);
+  }
 }
 
 }  // namespace
@@ -1184,6 +1225,7 @@ void World::save(std::ostream& out) const {
   w.vec(bonds.fs);
   w.vec(bonds.mt);
   w.vec(bonds.mb);
+  w.vec(bonds.strength_scale);
   w.vec(bonds.props);
   w.pod(bonds.moment_factor);
   w.pod(bonds.mohr_coulomb);
@@ -1206,7 +1248,9 @@ void World::save(std::ostream& out) const {
 void World::load(std::istream& in) {
   char magic[8];
   in.read(magic, sizeof magic);
-  if (!in || std::memcmp(magic, kMagic, sizeof magic) != 0) throw std::runtime_error("checkpoint: not a ConeDEM checkpoint");
+  if (!in || (std::memcmp(magic, kMagic, sizeof magic) != 0 && std::memcmp(magic, kMagicV2, sizeof magic) != 0))
+    throw std::runtime_error("checkpoint: not a ConeDEM checkpoint");
+  const bool version2 = std::memcmp(magic, kMagicV2, sizeof magic) == 0;
   Reader r{in};
   r.pod(time_s);
   r.pod(step_index);
@@ -1233,7 +1277,7 @@ void World::load(std::istream& in) {
   r.pod(nm);
   if (nm > 65535) throw std::runtime_error("checkpoint: corrupt material count");
   materials.assign(nm, Material{});
-  for (auto& m : materials) material_fields(r, m);
+  for (auto& m : materials) material_fields(r, m, !version2);
   uint64_t nw = 0;
   r.pod(nw);
   if (nw > 65535) throw std::runtime_error("checkpoint: corrupt wall count");
@@ -1254,6 +1298,10 @@ void World::load(std::istream& in) {
   r.vec(bonds.fs);
   r.vec(bonds.mt);
   r.vec(bonds.mb);
+  if (version2)
+    bonds.strength_scale.assign(bonds.i.size(), 1.0);
+  else
+    r.vec(bonds.strength_scale);
   r.vec(bonds.props);
   r.pod(bonds.moment_factor);
   r.pod(bonds.mohr_coulomb);
@@ -1321,7 +1369,8 @@ void World::load(std::istream& in) {
       throw std::runtime_error("checkpoint: corrupt wall contact list");
   const size_t nb = bonds.i.size();
   if (bonds.j.size() != nb || bonds.layer.size() != nb || bonds.state.size() != nb || bonds.radius.size() != nb ||
-      bonds.fn.size() != nb || bonds.fs.size() != nb || bonds.mt.size() != nb || bonds.mb.size() != nb)
+      bonds.fn.size() != nb || bonds.fs.size() != nb || bonds.mt.size() != nb || bonds.mb.size() != nb ||
+      bonds.strength_scale.size() != nb)
     throw std::runtime_error("checkpoint: inconsistent bond arrays");
   for (size_t k = 0; k < nb; ++k)
     if (!in_range(bonds.i[k]) || !in_range(bonds.j[k]) || bonds.layer[k] >= bonds.props.size())
@@ -1360,6 +1409,7 @@ uint64_t World::state_hash() const {
   mix(bonds.fn.data(), bonds.fn.size() * sizeof(double));
   mix(bonds.fs.data(), bonds.fs.size() * sizeof(Vec3));
   mix(bonds.state.data(), bonds.state.size());
+  mix(bonds.strength_scale.data(), bonds.strength_scale.size() * sizeof(double));
   mix(&step_index, sizeof step_index);
   mix(&time_s, sizeof time_s);
   return h;

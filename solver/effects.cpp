@@ -1,0 +1,88 @@
+#include "solver/effects.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <stdexcept>
+
+namespace conedem {
+
+const std::vector<EffectInfo>& effect_catalogue() {
+  static const std::vector<EffectInfo> catalogue = {
+      {"rolling_resistance",
+       "particle shape: angular grains resist rolling over each other",
+       "CI higher at every depth, growing with depth with the confining stress (a scale factor on the "
+       "whole profile, hard to tell from stronger bonds)",
+       {{"coefficient", 0.0, 0.5, "1", "rolling resistance coefficient mu_r (torque mu_r R* |Fn|)"}}},
+      {"compacted_layer",
+       "a plough pan or wheel track: denser, stronger soil within a depth interval",
+       "a bulge of CI starting a little above top_depth_m (the cone feels the layer ahead of its tip) and "
+       "fading below the layer's bottom",
+       {{"top_depth_m", 0.0, 0.3, "m", "depth of the layer's top below the surface"},
+        {"thickness_m", 0.005, 0.2, "m", "thickness of the layer"},
+        {"factor", 1.0, 5.0, "1", "bond strength multiplier inside the layer"},
+        {"edge_m", 0.0, 0.05, "m", "width of each raised-cosine edge"}}},
+      {"strength_gradient",
+       "overburden and consolidation: bond strength rising with depth",
+       "CI slope steeper than the base model's, the misfit growing linearly with depth",
+       {{"per_m", -5.0, 30.0, "1/m", "relative strength increase per metre of depth"}}},
+      {"tool_interface",
+       "soil-metal friction and adhesion on the cone and the shaft",
+       "CI higher by a near-constant fraction from the depth where the cone is embedded (13.8 mm) on",
+       {{"friction", 0.0, 1.0, "1", "soil-metal friction coefficient mu_t"},
+        {"adhesion_kpa", 0.0, 50.0, "kPa", "soil-metal adhesion c_a"}}},
+  };
+  return catalogue;
+}
+
+const EffectInfo* find_effect(const std::string& name) {
+  for (const auto& e : effect_catalogue())
+    if (name == e.name) return &e;
+  return nullptr;
+}
+
+const EffectParameter& effect_parameter(const std::string& effect, const std::string& key) {
+  const EffectInfo* e = find_effect(effect);
+  if (!e) throw std::invalid_argument("unknown effect '" + effect + "'");
+  for (const auto& p : e->parameters)
+    if (key == p.key) return p;
+  throw std::invalid_argument("effect '" + effect + "' has no parameter '" + key + "'");
+}
+
+std::vector<std::string> EffectsConfig::enabled() const {
+  std::vector<std::string> names;
+  if (rolling_resistance.enabled) names.push_back("rolling_resistance");
+  if (compacted_layer.enabled) names.push_back("compacted_layer");
+  if (strength_gradient.enabled) names.push_back("strength_gradient");
+  if (tool_interface.enabled) names.push_back("tool_interface");
+  return names;
+}
+
+namespace {
+
+// 0 below -1/2, 1 above +1/2, a raised cosine between.
+double smooth_step(double u) {
+  if (u <= -0.5) return 0.0;
+  if (u >= 0.5) return 1.0;
+  return 0.5 + 0.5 * std::sin(M_PI * u);
+}
+
+}  // namespace
+
+double bond_strength_factor(const EffectsConfig& e, double depth_m) {
+  double f = 1.0;
+  if (e.strength_gradient.enabled) f *= std::max(0.05, 1.0 + e.strength_gradient.per_m * depth_m);
+  if (e.compacted_layer.enabled) {
+    const CompactedLayerEffect& c = e.compacted_layer;
+    const double top = c.top_depth_m, bottom = c.top_depth_m + c.thickness_m;
+    double inside;
+    if (c.edge_m > 0.0) {
+      inside = smooth_step((depth_m - top) / c.edge_m) * smooth_step((bottom - depth_m) / c.edge_m);
+    } else {
+      inside = depth_m >= top && depth_m <= bottom ? 1.0 : 0.0;
+    }
+    f *= 1.0 + (c.factor - 1.0) * inside;
+  }
+  return f;
+}
+
+}  // namespace conedem

@@ -1,0 +1,83 @@
+#pragma once
+// Candidate effects the base model lacks, each a physical extension of the DEM with one to
+// three bounded parameters, off by default and usable in any run (scenario key `effects`):
+//
+//   rolling_resistance  particle shape: a rolling torque mu_r R* |Fn| opposing the relative
+//                       rolling of two touching particles (constant-torque model), capped so it
+//                       can stop but never reverse the relative rotation within a step;
+//   compacted_layer     a plough pan or wheel track: bond strengths multiplied by `factor`
+//                       between top_depth_m and top_depth_m + thickness_m, with raised-cosine
+//                       edges of width edge_m;
+//   strength_gradient   consolidation with depth: bond strengths times max(0.05, 1 + per_m z),
+//                       z the depth below the surface;
+//   tool_interface      soil-metal friction and adhesion on the cone and the shaft: friction
+//                       coefficient mu_t and adhesion c_a (interface shear strength
+//                       tau = c_a + sigma tan(delta): a contact's slip limit mu_t Fn + c_a 2 pi R delta).
+//
+// docs/diagnosis.md gives each one's expected signature on a cone-index profile. The
+// parameter bounds below are the plausible ranges the scenario validation, the diagnosis and
+// `conedem synth --list-effects` share.
+#include <string>
+#include <vector>
+
+namespace conedem {
+
+struct EffectParameter {
+  const char* key;
+  double lower, upper;
+  const char* unit;
+  const char* meaning;
+};
+
+struct EffectInfo {
+  const char* name;
+  const char* meaning;
+  const char* signature;  // the expected change of a CI profile
+  std::vector<EffectParameter> parameters;
+};
+
+// Every effect with its parameters, in a fixed order.
+const std::vector<EffectInfo>& effect_catalogue();
+// Nullptr for an unknown name.
+const EffectInfo* find_effect(const std::string& name);
+const EffectParameter& effect_parameter(const std::string& effect, const std::string& key);
+
+struct RollingResistanceEffect {
+  bool enabled = false;
+  double coefficient = 0.1;  // mu_r, dimensionless
+};
+
+struct CompactedLayerEffect {
+  bool enabled = false;
+  double top_depth_m = 0.05;
+  double thickness_m = 0.03;
+  double factor = 2.5;   // bond strength multiplier inside the layer
+  double edge_m = 0.005; // width of each smooth edge
+};
+
+struct StrengthGradientEffect {
+  bool enabled = false;
+  double per_m = 10.0;  // 1/m: +10 % per centimetre of depth
+};
+
+struct ToolInterfaceEffect {
+  bool enabled = false;
+  double friction = 0.5;     // mu_t, replaces penetration.tool_friction
+  double adhesion_kpa = 5.0; // c_a
+};
+
+struct EffectsConfig {
+  RollingResistanceEffect rolling_resistance;
+  CompactedLayerEffect compacted_layer;
+  StrengthGradientEffect strength_gradient;
+  ToolInterfaceEffect tool_interface;
+
+  // Names of the enabled effects, in catalogue order.
+  std::vector<std::string> enabled() const;
+};
+
+// The factor on a bond's tensile and shear strength at `depth_m` below the surface (1 when
+// neither depth effect is on).
+double bond_strength_factor(const EffectsConfig& e, double depth_m);
+
+}  // namespace conedem

@@ -1,0 +1,219 @@
+// The candidate effects of solver/effects.hpp: closed forms for each part (the rolling torque
+// on a pressed pair, the adhesion in a wall contact's slip limit, the depth factor of the bond
+// strengths), validation naming the key, and each effect's documented direction on a small
+// penetration run against the same packing.
+#include <catch2/catch.hpp>
+
+#include <unistd.h>
+
+#include <cmath>
+#include <filesystem>
+
+#include "solver/effects.hpp"
+#include "solver/penetration.hpp"
+#include "solver/scenario.hpp"
+#include "solver/walls.hpp"
+#include "solver/world.hpp"
+
+using namespace conedem;
+
+namespace {
+
+std::string rejected_field(const json& j) {
+  try {
+    scenario_from_json(j);
+  } catch (const ConfigError& e) {
+    return e.field();
+  }
+  return "(accepted)";
+}
+
+}  // namespace
+
+TEST_CASE("effects: every catalogue parameter has bounds, a unit and a default inside them", "[effects][config]") {
+  const Scenario s;
+  const json defaults = scenario_to_json(s)["effects"];
+  for (const auto& e : effect_catalogue()) {
+    INFO(e.name);
+    REQUIRE(defaults.contains(e.name));
+    CHECK(defaults[e.name]["enabled"] == false);
+    for (const auto& p : e.parameters) {
+      INFO(p.key);
+      CHECK(p.lower < p.upper);
+      CHECK(std::string(p.unit).size() > 0);
+      const double v = defaults[e.name][p.key].get<double>();
+      CHECK(v >= p.lower);
+      CHECK(v <= p.upper);
+    }
+  }
+  CHECK(s.effects.enabled().empty());
+}
+
+TEST_CASE("effects: out-of-range and unknown keys are rejected naming the key", "[effects][config]") {
+  CHECK(rejected_field({{"effects", {{"compacted_layer", {{"factor", 9.0}}}}}}) == "effects.compacted_layer.factor");
+  CHECK(rejected_field({{"effects", {{"rolling_resistance", {{"coefficient", -0.1}}}}}}) ==
+        "effects.rolling_resistance.coefficient");
+  CHECK(rejected_field({{"effects", {{"moisture", {{"enabled", true}}}}}}) == "effects.moisture");
+  CHECK(rejected_field({{"effects", {{"tool_interface", {{"adhesion", 3}}}}}}) == "effects.tool_interface.adhesion");
+  CHECK(rejected_field({{"effects", {{"compacted_layer", {{"thickness_m", 0.01}, {"edge_m", 0.02}}}}}}) ==
+        "effects.compacted_layer.edge_m");
+  CHECK(rejected_field({{"effects", {{"strength_gradient", {{"enabled", true}, {"per_m", 12.5}}}}}}) == "(accepted)");
+}
+
+TEST_CASE("depth factor of the bond strengths: gradient and compacted layer with raised-cosine edges", "[effects][analytic]") {
+  EffectsConfig e;
+  CHECK(bond_strength_factor(e, 0.07) == 1.0);
+  e.strength_gradient.enabled = true;
+  e.strength_gradient.per_m = 10.0;
+  CHECK(bond_strength_factor(e, 0.0) == Approx(1.0));
+  CHECK(bond_strength_factor(e, 0.05) == Approx(1.5));
+  e.strength_gradient.per_m = -5.0;
+  CHECK(bond_strength_factor(e, 0.3) == Approx(0.05));  // floored, never zero or negative
+  e.strength_gradient.enabled = false;
+
+  auto& c = e.compacted_layer;
+  c.enabled = true;
+  c.top_depth_m = 0.05;
+  c.thickness_m = 0.03;
+  c.factor = 3.0;
+  c.edge_m = 0.01;
+  CHECK(bond_strength_factor(e, 0.02) == Approx(1.0));
+  CHECK(bond_strength_factor(e, 0.0449) == Approx(1.0));
+  CHECK(bond_strength_factor(e, 0.05) == Approx(2.0));  // half way up the edge: (1 + 3) / 2
+  CHECK(bond_strength_factor(e, 0.065) == Approx(3.0));
+  CHECK(bond_strength_factor(e, 0.08) == Approx(2.0));
+  CHECK(bond_strength_factor(e, 0.0851) == Approx(1.0));
+  // The edge is a raised cosine: a quarter of the way up it, (1 - sin(pi/4)) / 2 of the step.
+  CHECK(bond_strength_factor(e, 0.0475) == Approx(1.0 + 2.0 * (0.5 - 0.5 * std::sin(M_PI * 0.25))));
+  c.edge_m = 0.0;
+  CHECK(bond_strength_factor(e, 0.0499) == 1.0);
+  CHECK(bond_strength_factor(e, 0.05) == 3.0);
+}
+
+TEST_CASE("rolling resistance: a pressed pair's relative rolling stops at the rate mu_r R* Fn (1/I1 + 1/I2)",
+          "[effects][analytic]") {
+  // Two spheres held together by opposite external forces F (no gravity, no damping, no
+  // friction: the only torque is the rolling part). Reference: constant torque M = mu_r R* F on
+  // the relative rotation, so w_rel(t) = w0 - M (1/I1 + 1/I2) t until it is zero, then zero;
+  // the total angular momentum is conserved throughout.
+  const double kn = 2e6, r1 = 0.004, r2 = 0.006, rho = 2500, force = 5.0, mu_r = 0.2, w0 = 40.0;
+  World w;
+  w.params.gravity = Vec3::Zero();
+  w.params.local_damping = 0.0;
+  w.params.dt_auto = false;
+  w.params.dt_fixed_s = 2e-7;
+  w.params.skin_m = 1e-4;
+  w.add_material({"ball", kn, kn, 0.0, mu_r});
+  const double overlap = force / (kn / 2);
+  w.add_particle(Vec3(0, 0, 0), r1, rho, 0);
+  w.add_particle(Vec3(0, 0, r1 + r2 - overlap), r2, rho, 0);
+  w.external_force = {Vec3(0, 0, force), Vec3(0, 0, -force)};
+  w.p.angvel[0] = Vec3(w0, 0, 0);
+  const double i1 = 0.4 * w.p.mass[0] * r1 * r1, i2 = 0.4 * w.p.mass[1] * r2 * r2;
+  const double r_star = r1 * r2 / (r1 + r2);
+  const double rate = mu_r * r_star * force * (1 / i1 + 1 / i2);
+  const double t_stop = w0 / rate;
+  const double l0 = i1 * w0;
+  const int half = static_cast<int>(0.5 * t_stop / w.params.dt_fixed_s);
+  w.run(half);
+  const double t = half * w.params.dt_fixed_s;
+  const double w_rel = w.p.angvel[0].x() - w.p.angvel[1].x();
+  CHECK(w_rel == Approx(w0 - rate * t).epsilon(2e-3));
+  CHECK(i1 * w.p.angvel[0].x() + i2 * w.p.angvel[1].x() == Approx(l0).epsilon(1e-9));
+  w.run(2 * half);  // well past t_stop: rolling has stopped and stays stopped, no reversal
+  CHECK(std::abs(w.p.angvel[0].x() - w.p.angvel[1].x()) < 1e-9 * w0);
+  CHECK(i1 * w.p.angvel[0].x() + i2 * w.p.angvel[1].x() == Approx(l0).epsilon(1e-9));
+  CHECK(w.p.angvel[0].x() == Approx(l0 / (i1 + i2)).epsilon(1e-6));
+}
+
+TEST_CASE("tool adhesion raises a wall contact's slip limit by c_a 2 pi R delta", "[effects][analytic]") {
+  // A sphere pressed into a plane by F and pulled sideways by a force between the plain
+  // Coulomb limit mu F and the adhesive limit mu F + c_a 2 pi R delta: it slides without
+  // adhesion and sticks with it. Reference: the slip limit of the linear contact.
+  const double kn = 2e6, r = 0.005, rho = 2500, force = 4.0, mu = 0.3, ca = 5e5;
+  const double overlap = force / (kn / 2);
+  const double adhesive_limit = mu * force + ca * 2 * M_PI * r * overlap;
+  const double pull = 0.5 * (mu * force + adhesive_limit);
+  for (const double adhesion : {0.0, ca}) {
+    World w;
+    w.params.gravity = Vec3::Zero();
+    w.params.local_damping = 0.7;  // no overshoot of the tangential spring past the limit
+    w.params.dt_auto = false;
+    w.params.dt_fixed_s = 2e-7;
+    w.params.skin_m = 1e-4;
+    w.add_material({"ball", kn, kn, mu, 0.0});
+    w.add_material({"tool", kn, kn, mu, 0.0, adhesion});
+    w.add_wall(make_plane("plate", Vec3::Zero(), Vec3::UnitZ(), 1));
+    w.add_particle(Vec3(0, 0, r - overlap), r, rho, 0);
+    w.p.inv_inertia[0] = 0.0;  // no rolling: the pull acts on the contact alone
+    // The pull ramps up slowly (no overshoot of the tangential spring), then holds.
+    for (int stage = 1; stage <= 40; ++stage) {
+      w.external_force = {Vec3(pull * stage / 40.0, 0, -force)};
+      w.run(500);
+    }
+    w.run(10000);
+    INFO("adhesion " << adhesion);
+    const double x_static = pull / (kn / 2);  // the tangential spring's stretch at rest
+    if (adhesion == 0.0) CHECK(w.p.pos[0].x() > 10 * x_static);           // sliding away
+    else CHECK(w.p.pos[0].x() == Approx(x_static).epsilon(0.05));         // held by the spring
+  }
+}
+
+TEST_CASE("each effect changes a small penetration run in its documented direction", "[effects][penetration]") {
+  namespace fs = std::filesystem;
+  Scenario base;
+  base.seed = 4;
+  base.container.side_m = 0.05;
+  base.container.height_m = 0.06;
+  base.particles.radius_min_m = 0.0025;
+  base.particles.radius_max_m = 0.003;
+  base.settle.ratio_target = 1e-2;
+  base.penetration.velocity_m_s = 0.3;
+  base.penetration.depth_m = 0.03;
+  base.penetration.comparison_step_m = 0.005;
+  base.output.vtu = false;
+  const std::string cache = (fs::temp_directory_path() / ("conedem_effects_" + std::to_string(::getpid()))).string();
+  auto run = [&](const Scenario& s) { return run_penetration(s, RunContext{}, {}, cache); };
+  const PenetrationOutcome plain = run(base);
+  REQUIRE(plain.summary["effects"].empty());
+  // The mean of the raw CI samples within a depth window: single binned values of an
+  // 800-particle model scatter by tens of per cent, so each effect is set strongly enough to
+  // stand clear of that scatter.
+  auto mean_binned = [](const PenetrationOutcome& o, double lo, double hi) {
+    double sum = 0;
+    int n = 0;
+    for (const auto& smp : o.run.samples)
+      if (smp.depth_m > lo && smp.depth_m <= hi) sum += smp.ci_mpa, ++n;
+    return sum / n;
+  };
+
+  // A compacted layer between 0.015 and 0.03 m (three times stronger): higher CI within it.
+  Scenario layer = base;
+  layer.effects.compacted_layer = {true, 0.015, 0.015, 3.0, 0.002};
+  const PenetrationOutcome compacted = run(layer);
+  CHECK(compacted.summary["sample_from_cache"] == true);  // the same packing
+  CHECK(compacted.summary["effects"] == json::array({"compacted_layer"}));
+  CHECK(mean_binned(compacted, 0.02, 0.03) > 1.2 * mean_binned(plain, 0.02, 0.03));
+
+  // A strength gradient of +30 % per cm: CI higher, the more so the deeper.
+  Scenario gradient = base;
+  gradient.effects.strength_gradient = {true, 30.0};
+  const PenetrationOutcome graded = run(gradient);
+  CHECK(mean_binned(graded, 0.02, 0.03) > 1.2 * mean_binned(plain, 0.02, 0.03));
+
+  // Soil-metal friction 0 -> 1 with adhesion: the friction on the cone's face adds
+  // mu cos(30 deg) / sin(30 deg) = 1.7 times the normal part to its axial force.
+  Scenario tool = base;
+  tool.penetration.tool_friction = 0.0;
+  const PenetrationOutcome smooth = run(tool);
+  tool.effects.tool_interface = {true, 1.0, 50.0};
+  const PenetrationOutcome sticky = run(tool);
+  CHECK(mean_binned(sticky, 0.015, 0.03) > 1.3 * mean_binned(smooth, 0.015, 0.03));
+
+  // Rolling resistance: grains that cannot roll resist the cone more.
+  Scenario rolling = base;
+  rolling.effects.rolling_resistance = {true, 0.5};
+  const PenetrationOutcome rough = run(rolling);
+  CHECK(mean_binned(rough, 0.015, 0.03) > 1.1 * mean_binned(plain, 0.015, 0.03));
+  fs::remove_all(cache);
+}
