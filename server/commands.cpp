@@ -46,6 +46,7 @@ const std::vector<Command>& commands() {
       {"bench", "throughput benchmark on the peer reference problems", cmd_bench},
       {"calibrate", "NLopt calibration against a measured profile, resumable (docs/calibration.md)", cmd_calibrate},
       {"runs", "list and show the runs of a run database", cmd_runs},
+      {"synth", "synthetic field profile with a withheld effect (docs/diagnosis.md)", cmd_synth},
       {"serve", "REST API, job queue and dashboard (see docs/service.md)", cmd_serve},
       {"help", "show this help", cmd_help},
   };
@@ -57,18 +58,6 @@ int cmd_help(int, char**) {
   for (const auto& c : commands()) std::printf("  %-10s %s\n", c.name, c.summary);
   std::printf("\nRun 'conedem <command> --help' for the options of a command.\n");
   return 0;
-}
-
-// Reads and validates a scenario file; an absent path gives the defaults.
-Scenario load_scenario(const std::string& path) {
-  if (path.empty()) return Scenario{};
-  json j;
-  try {
-    j = json::parse(read_text_file(path));
-  } catch (const json::parse_error& e) {
-    throw ConfigError("(file " + path + ")", std::string("malformed JSON: ") + e.what());
-  }
-  return scenario_from_json(j);
 }
 
 // An output folder that already holds a run is not overwritten silently.
@@ -107,6 +96,18 @@ int run_printing_summary(const Args& args, const std::string& out, const std::fu
 }
 
 }  // namespace
+
+// Reads and validates a scenario file; an absent path gives the defaults.
+Scenario load_scenario(const std::string& path) {
+  if (path.empty()) return Scenario{};
+  json j;
+  try {
+    j = json::parse(read_text_file(path));
+  } catch (const json::parse_error& e) {
+    throw ConfigError("(file " + path + ")", std::string("malformed JSON: ") + e.what());
+  }
+  return scenario_from_json(j);
+}
 
 int cmd_settle(int argc, char** argv) {
   Args args(argc, argv, 2, {"config", "out"}, {"quiet"});
