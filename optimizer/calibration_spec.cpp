@@ -27,6 +27,7 @@ const KindName kKinds[] = {
     {ParameterKind::bond_strength, "bond_strength"},
     {ParameterKind::bond_tensile_strength, "bond_tensile_strength"},
     {ParameterKind::bond_shear_strength, "bond_shear_strength"},
+    {ParameterKind::effect, "effect"},
 };
 
 std::string kind_list() {
@@ -203,6 +204,8 @@ void check_domain(ParameterKind kind, double v, const std::string& path) {
     case ParameterKind::local_damping:
       if (!(v >= 0.0 && v < 1.0)) throw ConfigError(path, "must be in [0, 1) (got " + fmt(v) + ")");
       return;
+    case ParameterKind::effect:
+      return;  // checked against the effect's own range in read_parameter
     default:
       if (!(v > 0.0)) throw ConfigError(path, "must be > 0 (got " + fmt(v) + ")");
   }
@@ -226,6 +229,7 @@ std::vector<std::string> targets(const ParameterSpec& p) {
     case ParameterKind::bond_strength: per_layer({"bond_tensile_strength_pa", "bond_shear_strength_pa"}); break;
     case ParameterKind::bond_tensile_strength: per_layer({"bond_tensile_strength_pa"}); break;
     case ParameterKind::bond_shear_strength: per_layer({"bond_shear_strength_pa"}); break;
+    case ParameterKind::effect: out = {"effects." + p.effect + "." + p.key}; break;
   }
   return out;
 }
@@ -267,12 +271,29 @@ ParameterSpec read_parameter(const json& j, const std::string& path, const Scena
     o.get("layer");
     o.get("layers");
   }
+  const EffectParameter* effect_range = nullptr;
+  if (p.kind == ParameterKind::effect) {
+    p.effect = o.string("effect", "");
+    if (!find_effect(p.effect)) throw ConfigError(o.at("effect"), "unknown effect \"" + p.effect + "\"");
+    p.key = o.string("key", "");
+    try {
+      effect_range = &effect_parameter(p.effect, p.key);
+    } catch (const std::invalid_argument& e) {
+      throw ConfigError(o.at("key"), e.what());
+    }
+  }  // other kinds: an "effect" or "key" entry is an unknown key (o.finish())
   p.lower = o.required_number("lower");
   p.upper = o.required_number("upper");
   p.log = o.boolean("log", false);
   check_domain(p.kind, p.lower, o.at("lower"));
   check_domain(p.kind, p.upper, o.at("upper"));
   if (!(p.upper > p.lower)) throw ConfigError(o.at("upper"), "must be > lower (" + fmt(p.lower) + ")");
+  if (effect_range) {
+    if (p.lower < effect_range->lower)
+      throw ConfigError(o.at("lower"), "must be >= " + fmt(effect_range->lower) + ", the range of effects." + p.effect + "." + p.key);
+    if (p.upper > effect_range->upper)
+      throw ConfigError(o.at("upper"), "must be <= " + fmt(effect_range->upper) + ", the range of effects." + p.effect + "." + p.key);
+  }
   if (p.log && !(p.lower > 0.0)) throw ConfigError(o.at("lower"), "must be > 0 with log: true");
   p.start = p.log ? std::sqrt(p.lower * p.upper) : 0.5 * (p.lower + p.upper);
   if (o.has("start")) {
@@ -283,7 +304,7 @@ ParameterSpec read_parameter(const json& j, const std::string& path, const Scena
   }
   o.get("start");
   // Default id: the name, with the layers when they are not all of them.
-  p.id = name;
+  p.id = p.kind == ParameterKind::effect ? p.effect + "." + p.key : name;
   if (is_layer_kind(p.kind) && static_cast<int>(p.layers.size()) != n_layers) {
     p.id += "[";
     for (size_t k = 0; k < p.layers.size(); ++k) p.id += (k ? "," : "") + std::to_string(p.layers[k]);
@@ -318,6 +339,7 @@ bool is_layer_kind(ParameterKind kind) {
     case ParameterKind::ball_friction:
     case ParameterKind::local_damping:
     case ParameterKind::tool_friction:
+    case ParameterKind::effect:
       return false;
     default:
       return true;
@@ -439,6 +461,10 @@ json calibration_spec_to_json(const CalibrationSpec& spec) {
     json e{{"id", p.id}, {"name", to_string(p.kind)}, {"lower", p.lower}, {"upper", p.upper},
            {"log", p.log}, {"start", p.start}};
     if (is_layer_kind(p.kind)) e["layers"] = p.layers;
+    if (p.kind == ParameterKind::effect) {
+      e["effect"] = p.effect;
+      e["key"] = p.key;
+    }
     params.push_back(e);
   }
   auto stage = [](const StageSpec& st, bool global) {
@@ -524,6 +550,7 @@ Scenario apply_parameters(const Scenario& base, const CalibrationSpec& spec, con
       case ParameterKind::ball_friction: s.particles.friction = v; break;
       case ParameterKind::local_damping: s.solver.local_damping = v; break;
       case ParameterKind::tool_friction: s.penetration.tool_friction = v; break;
+      case ParameterKind::effect: set_effect_parameter(s.effects, p.effect, p.key, v); break;
       default:
         for (int l : p.layers) {
           LayerConfig& L = s.layers.at(static_cast<size_t>(l));

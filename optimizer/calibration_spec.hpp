@@ -26,6 +26,7 @@ enum class ParameterKind {
   bond_strength,          // layers[L].bond_tensile_strength_pa = bond_shear_strength_pa (Pa)
   bond_tensile_strength,  // layers[L].bond_tensile_strength_pa (Pa)
   bond_shear_strength,    // layers[L].bond_shear_strength_pa (Pa)
+  effect,                 // effects.<effect>.<key> of a candidate effect (switched on), bounded by its catalogue range
 };
 
 std::string to_string(ParameterKind kind);
@@ -38,6 +39,7 @@ struct ParameterSpec {
   std::string id;            // unique label, default "<name>" or "<name>[0,1]"
   ParameterKind kind = ParameterKind::bond_strength;
   std::vector<int> layers;   // per-layer kinds: resolved list (never empty after parsing)
+  std::string effect, key;   // kind effect: the effect's name and parameter key
   double lower = 0.0, upper = 0.0;
   bool log = false;          // optimise log(value) (lower must be > 0)
   double start = 0.0;        // start of the first stage (default: (geometric) mid-point)

@@ -59,6 +59,42 @@ std::vector<std::string> EffectsConfig::enabled() const {
 
 namespace {
 
+// The field of `key` in effect `name`, and the effect's enabled flag.
+double* effect_field(EffectsConfig& e, const std::string& name, const std::string& key, bool** enabled) {
+  effect_parameter(name, key);  // throws for an unknown name or key
+  if (name == "rolling_resistance") {
+    *enabled = &e.rolling_resistance.enabled;
+    return &e.rolling_resistance.coefficient;
+  }
+  if (name == "compacted_layer") {
+    *enabled = &e.compacted_layer.enabled;
+    CompactedLayerEffect& c = e.compacted_layer;
+    return key == "top_depth_m" ? &c.top_depth_m : key == "thickness_m" ? &c.thickness_m : key == "factor" ? &c.factor : &c.edge_m;
+  }
+  if (name == "strength_gradient") {
+    *enabled = &e.strength_gradient.enabled;
+    return &e.strength_gradient.per_m;
+  }
+  *enabled = &e.tool_interface.enabled;
+  return key == "friction" ? &e.tool_interface.friction : &e.tool_interface.adhesion_kpa;
+}
+
+}  // namespace
+
+void set_effect_parameter(EffectsConfig& e, const std::string& name, const std::string& key, double value) {
+  bool* enabled = nullptr;
+  double* field = effect_field(e, name, key, &enabled);
+  *field = value;
+  *enabled = true;
+}
+
+double get_effect_parameter(const EffectsConfig& e, const std::string& name, const std::string& key) {
+  bool* enabled = nullptr;
+  return *effect_field(const_cast<EffectsConfig&>(e), name, key, &enabled);
+}
+
+namespace {
+
 // 0 below -1/2, 1 above +1/2, a raised cosine between.
 double smooth_step(double u) {
   if (u <= -0.5) return 0.0;

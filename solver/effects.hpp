@@ -76,6 +76,11 @@ struct EffectsConfig {
   std::vector<std::string> enabled() const;
 };
 
+// Switches effect `name` on and sets its parameter `key` (std::invalid_argument for a name or
+// key the catalogue lacks; the value is not range-checked here: the callers check it).
+void set_effect_parameter(EffectsConfig& e, const std::string& name, const std::string& key, double value);
+double get_effect_parameter(const EffectsConfig& e, const std::string& name, const std::string& key);
+
 // The factor on a bond's tensile and shear strength at `depth_m` below the surface (1 when
 // neither depth effect is on).
 double bond_strength_factor(const EffectsConfig& e, double depth_m);

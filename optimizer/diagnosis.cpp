@@ -1,0 +1,631 @@
+#include "optimizer/diagnosis.hpp"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <limits>
+#include <set>
+
+#include <Eigen/Dense>
+
+#include "db/store.hpp"
+#include "optimizer/calibration.hpp"
+#include "optimizer/calibration_spec.hpp"
+#include "optimizer/metrics.hpp"
+#include "solver/effects.hpp"
+#include "solver/output.hpp"
+
+namespace conedem {
+
+// ------------------------------------------------------------------------------ spec
+
+namespace {
+
+double number_in(const json& o, const char* key, double fallback, double lo, double hi) {
+  if (!o.contains(key)) return fallback;
+  const json& v = o[key];
+  const std::string path = std::string("diagnosis.") + key;
+  if (!v.is_number()) throw ConfigError(path, "must be a number");
+  const double x = v.get<double>();
+  if (!(x >= lo && x <= hi)) throw ConfigError(path, "must be in [" + std::to_string(lo) + ", " + std::to_string(hi) + "]");
+  return x;
+}
+
+}  // namespace
+
+DiagnosisSpec diagnosis_spec_from_scenario(const Scenario& s) {
+  DiagnosisSpec d;
+  for (const auto& e : effect_catalogue()) d.effects.push_back(e.name);
+  if (!s.extra.contains("diagnosis") || s.extra["diagnosis"].is_null()) return d;
+  const json& o = s.extra["diagnosis"];
+  if (!o.is_object()) throw ConfigError("diagnosis", "must be an object");
+  static const std::set<std::string> known = {"effects", "confirm", "confirm_max_evals", "alpha", "z_flag", "blocks",
+                                              "bic_margin", "cv_margin", "class_bic_window", "field_rho"};
+  for (auto it = o.begin(); it != o.end(); ++it)
+    if (!known.count(it.key())) throw ConfigError("diagnosis." + it.key(), "unknown key");
+  if (o.contains("effects")) {
+    const json& list = o["effects"];
+    if (!list.is_array() || list.empty()) throw ConfigError("diagnosis.effects", "must be a non-empty array of effect names");
+    d.effects.clear();
+    for (size_t k = 0; k < list.size(); ++k) {
+      const std::string path = "diagnosis.effects[" + std::to_string(k) + "]";
+      if (!list[k].is_string() || !find_effect(list[k].get<std::string>()))
+        throw ConfigError(path, "must name an effect of the catalogue (conedem synth --list-effects)");
+      if (std::find(d.effects.begin(), d.effects.end(), list[k].get<std::string>()) != d.effects.end())
+        throw ConfigError(path, "repeats an effect");
+      d.effects.push_back(list[k].get<std::string>());
+    }
+  }
+  d.confirm = static_cast<int>(number_in(o, "confirm", d.confirm, 0, 10));
+  d.confirm_max_evals = static_cast<int>(number_in(o, "confirm_max_evals", d.confirm_max_evals, 2, 1000));
+  d.alpha = number_in(o, "alpha", d.alpha, 1e-6, 0.5);
+  d.z_flag = number_in(o, "z_flag", d.z_flag, 0.5, 10);
+  d.blocks = static_cast<int>(number_in(o, "blocks", d.blocks, 2, 20));
+  d.bic_margin = number_in(o, "bic_margin", d.bic_margin, 0, 100);
+  d.cv_margin = number_in(o, "cv_margin", d.cv_margin, 0, 0.99);
+  d.class_bic_window = number_in(o, "class_bic_window", d.class_bic_window, 0, 100);
+  d.field_rho = number_in(o, "field_rho", d.field_rho, 0, 0.9);
+  return d;
+}
+
+json diagnosis_spec_to_json(const DiagnosisSpec& d) {
+  return {{"effects", d.effects},       {"confirm", d.confirm}, {"confirm_max_evals", d.confirm_max_evals},
+          {"alpha", d.alpha},           {"z_flag", d.z_flag},   {"blocks", d.blocks},
+          {"bic_margin", d.bic_margin}, {"cv_margin", d.cv_margin}, {"class_bic_window", d.class_bic_window},
+          {"field_rho", d.field_rho}};
+}
+
+Scenario diagnosis_scenario_from_json(const json& j) {
+  json without = j;
+  json diag = without.contains("diagnosis") ? without["diagnosis"] : json(nullptr);
+  without.erase("diagnosis");
+  Scenario s = calibration_scenario_from_json(without);
+  s.extra["diagnosis"] = diag;
+  s.extra["diagnosis"] = diagnosis_spec_to_json(diagnosis_spec_from_scenario(s));
+  return s;
+}
+
+// ------------------------------------------------------------------------ statistics
+
+double chi_square_upper(double x, double dof) {
+  // Q(a, y) = Gamma(a, y) / Gamma(a) with a = dof / 2, y = x / 2: a series below a + 1, a
+  // continued fraction (modified Lentz) above it.
+  if (!(x > 0.0)) return 1.0;
+  const double a = 0.5 * dof, y = 0.5 * x;
+  const double log_pref = a * std::log(y) - y - std::lgamma(a);
+  if (y < a + 1.0) {
+    double term = 1.0 / a, sum = term;
+    for (int n = 1; n < 1000; ++n) {
+      term *= y / (a + n);
+      sum += term;
+      if (std::abs(term) < 1e-15 * std::abs(sum)) break;
+    }
+    return std::clamp(1.0 - sum * std::exp(log_pref), 0.0, 1.0);
+  }
+  const double tiny = 1e-300;
+  double b = y + 1.0 - a, c = 1.0 / tiny, d = 1.0 / b, h = d;
+  for (int i = 1; i < 1000; ++i) {
+    const double an = -i * (i - a);
+    b += 2.0;
+    d = an * d + b;
+    if (std::abs(d) < tiny) d = tiny;
+    c = b + an / c;
+    if (std::abs(c) < tiny) c = tiny;
+    d = 1.0 / d;
+    const double del = d * c;
+    h *= del;
+    if (std::abs(del - 1.0) < 1e-15) break;
+  }
+  return std::clamp(std::exp(log_pref) * h, 0.0, 1.0);
+}
+
+double pooled_lag1_correlation(const std::vector<std::vector<double>>& reps) {
+  if (reps.size() < 2) return 0.0;
+  const size_t n = reps[0].size();
+  std::vector<double> mean(n, 0.0), sd(n, 0.0);
+  for (const auto& r : reps)
+    for (size_t k = 0; k < n; ++k) mean[k] += r[k] / reps.size();
+  for (const auto& r : reps)
+    for (size_t k = 0; k < n; ++k) sd[k] += (r[k] - mean[k]) * (r[k] - mean[k]) / (reps.size() - 1);
+  double num = 0.0, den = 0.0;
+  for (const auto& r : reps) {
+    std::vector<double> d(n);
+    for (size_t k = 0; k < n; ++k) d[k] = sd[k] > 0.0 ? (r[k] - mean[k]) / std::sqrt(sd[k]) : 0.0;
+    for (size_t k = 0; k < n; ++k) den += d[k] * d[k];
+    for (size_t k = 0; k + 1 < n; ++k) num += d[k] * d[k + 1];
+  }
+  return den > 0.0 ? std::clamp(num / den, 0.0, 0.9) : 0.0;
+}
+
+namespace {
+
+// The AR(1) whitening of standardised residuals: w_1 = z_1, w_k = (z_k - rho z_{k-1}) / sqrt(1 - rho^2).
+Eigen::MatrixXd whitening(size_t n, double rho) {
+  Eigen::MatrixXd L = Eigen::MatrixXd::Zero(static_cast<Eigen::Index>(n), static_cast<Eigen::Index>(n));
+  const double s = 1.0 / std::sqrt(1.0 - rho * rho);
+  for (size_t k = 0; k < n; ++k) {
+    const auto i = static_cast<Eigen::Index>(k);
+    if (k == 0) {
+      L(i, i) = 1.0;
+    } else {
+      L(i, i) = s;
+      L(i, i - 1) = -rho * s;
+    }
+  }
+  return L;
+}
+
+double whitened_q(const std::vector<double>& z, double rho) {
+  double q = 0.0;
+  for (size_t k = 0; k < z.size(); ++k) {
+    const double w = k == 0 ? z[0] : (z[k] - rho * z[k - 1]) / std::sqrt(1.0 - rho * rho);
+    q += w * w;
+  }
+  return q;
+}
+
+}  // namespace
+
+GapTest gap_test(const std::vector<double>& depth_m, const std::vector<double>& field_mpa,
+                 const std::vector<double>& sim_mpa, const std::vector<double>& sigma_mpa, double rho, int n_params,
+                 double alpha, double z_flag) {
+  GapTest t;
+  t.depth_m = depth_m;
+  t.rho = std::clamp(rho, 0.0, 0.9);
+  const size_t n = depth_m.size();
+  for (size_t k = 0; k < n; ++k) {
+    t.residual_mpa.push_back(field_mpa[k] - sim_mpa[k]);
+    t.sigma_mpa.push_back(sigma_mpa[k]);
+    t.z.push_back(t.residual_mpa[k] / sigma_mpa[k]);
+  }
+  t.q_white = whitened_q(t.z, t.rho);
+  t.dof = std::max(1, static_cast<int>(n) - n_params);
+  t.p_value = chi_square_upper(t.q_white, t.dof);
+  t.significant = t.p_value < alpha;
+  if (!t.significant) return t;  // single depths beyond z_flag are expected by chance then
+  // Runs of same-sign depths beyond z_flag; a lone depth counts only when clearly beyond it.
+  size_t k = 0;
+  while (k < n) {
+    if (std::abs(t.z[k]) <= z_flag) {
+      ++k;
+      continue;
+    }
+    const int sign = t.z[k] > 0 ? 1 : -1;
+    size_t e = k;
+    while (e + 1 < n && std::abs(t.z[e + 1]) > z_flag && (t.z[e + 1] > 0 ? 1 : -1) == sign) ++e;
+    double size = 0.0, rel = 0.0, zmax = 0.0;
+    for (size_t q = k; q <= e; ++q) {
+      size += t.residual_mpa[q];
+      rel += field_mpa[q] != 0.0 ? t.residual_mpa[q] / field_mpa[q] : 0.0;
+      zmax = std::max(zmax, std::abs(t.z[q]));
+    }
+    const size_t count = e - k + 1;
+    if (count >= 2 || zmax > z_flag + 1.0)
+      t.flagged.push_back({{"top_m", depth_m[k]},
+                           {"bottom_m", depth_m[e]},
+                           {"sign", sign},
+                           {"size_mpa", size / count},
+                           {"size_pct", 100.0 * rel / count},
+                           {"depths", count},
+                           {"max_abs_z", zmax}});
+    k = e + 1;
+  }
+  return t;
+}
+
+// ------------------------------------------------------------------------- diagnosis
+
+namespace {
+
+double seconds_since(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+}
+
+std::vector<double> doubles_of(const json& a) {
+  std::vector<double> v;
+  for (const auto& x : a) v.push_back(x.is_number() ? x.get<double>() : std::nan(""));
+  return v;
+}
+
+// The parameter a candidate is screened by: its value when the effect is off, a finite step.
+struct MainParameter {
+  std::string key;
+  double off = 0.0, step = 0.0;
+};
+
+MainParameter main_parameter(const std::string& effect, const Scenario& s) {
+  if (effect == "rolling_resistance") return {"coefficient", 0.0, 0.15};
+  if (effect == "compacted_layer") return {"factor", 1.0, 1.0};
+  if (effect == "strength_gradient") return {"per_m", 0.0, 10.0};
+  return {"friction", std::min(1.0, s.penetration.tool_friction), 0.3};  // tool_interface
+}
+
+ParameterSpec effect_parameter_spec(const std::string& effect, const std::string& key, double lower, double upper,
+                                    double start) {
+  ParameterSpec p;
+  p.kind = ParameterKind::effect;
+  p.effect = effect;
+  p.key = key;
+  p.id = effect + "." + key;
+  p.lower = lower;
+  p.upper = upper;
+  p.start = std::clamp(start, lower, upper);
+  return p;
+}
+
+// A bounded linear refit: field - sim = J_base d + j_eff a (a in [a_lo, a_hi]) in the whitened,
+// standardised metric. Returns the misfit Q of the best fit and its a.
+struct LinearFit {
+  double q = 0.0, a = 0.0;
+  std::vector<double> fitted;  // the predicted residual after the fit (MPa)
+};
+
+LinearFit bounded_fit(const std::vector<size_t>& rows, const Eigen::VectorXd& r, const Eigen::MatrixXd& jb,
+                      const Eigen::VectorXd* je, double a_lo, double a_hi, const std::vector<double>& sigma, double rho,
+                      bool whiten) {
+  const auto m = static_cast<Eigen::Index>(rows.size());
+  Eigen::MatrixXd D = Eigen::MatrixXd::Zero(m, m);
+  for (Eigen::Index i = 0; i < m; ++i) D(i, i) = 1.0 / sigma[rows[static_cast<size_t>(i)]];
+  const Eigen::MatrixXd W = whiten ? Eigen::MatrixXd(whitening(rows.size(), rho) * D) : D;
+  Eigen::VectorXd rr(m);
+  Eigen::MatrixXd jj(m, jb.cols());
+  Eigen::VectorXd ee = Eigen::VectorXd::Zero(m);
+  for (Eigen::Index i = 0; i < m; ++i) {
+    const auto row = static_cast<Eigen::Index>(rows[static_cast<size_t>(i)]);
+    rr(i) = r(row);
+    jj.row(i) = jb.row(row);
+    if (je) ee(i) = (*je)(row);
+  }
+  const Eigen::MatrixXd A = W * jj;
+  LinearFit best;
+  best.q = std::numeric_limits<double>::infinity();
+  const int steps = je ? 80 : 0;
+  for (int g = 0; g <= steps; ++g) {
+    const double a = je ? a_lo + (a_hi - a_lo) * g / steps : 0.0;
+    const Eigen::VectorXd b = W * (rr - a * ee);
+    Eigen::VectorXd x = Eigen::VectorXd::Zero(jb.cols());
+    if (jb.cols() > 0) x = A.completeOrthogonalDecomposition().solve(b);
+    const Eigen::VectorXd res = b - A * x;
+    const double q = res.squaredNorm();
+    if (q < best.q) {
+      best.q = q;
+      best.a = a;
+      const Eigen::VectorXd pred = jj * x + a * ee;
+      best.fitted.assign(pred.data(), pred.data() + pred.size());
+    }
+  }
+  return best;
+}
+
+// Mean squared standardised error on held-out contiguous depth blocks, each predicted from a
+// fit to the others.
+double held_out_error(const Eigen::VectorXd& r, const Eigen::MatrixXd& jb, const Eigen::VectorXd* je, double a_lo,
+                      double a_hi, const std::vector<double>& sigma, int blocks) {
+  const size_t n = static_cast<size_t>(r.size());
+  double sum = 0.0;
+  size_t count = 0;
+  for (int b = 0; b < blocks; ++b) {
+    const size_t lo = n * b / blocks, hi = n * (b + 1) / blocks;
+    std::vector<size_t> train, test;
+    for (size_t k = 0; k < n; ++k) (k >= lo && k < hi ? test : train).push_back(k);
+    if (test.empty() || train.size() <= static_cast<size_t>(jb.cols() + (je ? 1 : 0))) continue;
+    const LinearFit fit = bounded_fit(train, r, jb, je, a_lo, a_hi, sigma, 0.0, false);
+    // Refit to recover the coefficients, then predict the held-out rows.
+    const auto m = static_cast<Eigen::Index>(train.size());
+    Eigen::MatrixXd A(m, jb.cols());
+    Eigen::VectorXd rhs(m);
+    for (Eigen::Index i = 0; i < m; ++i) {
+      const auto row = static_cast<Eigen::Index>(train[static_cast<size_t>(i)]);
+      const double w = 1.0 / sigma[train[static_cast<size_t>(i)]];
+      A.row(i) = w * jb.row(row);
+      rhs(i) = w * (r(row) - (je ? fit.a * (*je)(row) : 0.0));
+    }
+    Eigen::VectorXd x = Eigen::VectorXd::Zero(jb.cols());
+    if (jb.cols() > 0) x = A.completeOrthogonalDecomposition().solve(rhs);
+    for (size_t k : test) {
+      const auto row = static_cast<Eigen::Index>(k);
+      const double pred = jb.row(row).dot(x) + (je ? fit.a * (*je)(row) : 0.0);
+      const double e = (r(row) - pred) / sigma[k];
+      sum += e * e;
+      ++count;
+    }
+  }
+  return count ? sum / count : std::nan("");
+}
+
+double mare_of(const std::vector<double>& sim, const std::vector<double>& field) {
+  return mean_abs_relative_error_pct(sim, field);
+}
+
+}  // namespace
+
+json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunContext& ctx,
+                   const DiagnosisCallbacks& callbacks, const std::string& sample_cache_dir) {
+  const auto t0 = std::chrono::steady_clock::now();
+  const DiagnosisSpec dspec = diagnosis_spec_from_scenario(s);
+  const CalibrationSpec base_spec = calibration_spec_from_scenario(s);
+  if (base_spec.replicates < 2)
+    throw ConfigError("calibration.replicates", "the diagnosis needs at least 2 replicate seeds for the simulated spread");
+  auto log = [&](const std::string& m) {
+    if (callbacks.log) callbacks.log(m);
+    if (ctx.progress) ctx.progress({0.0, "diagnosis", m});
+  };
+  const std::string cache = sample_cache_dir.empty() && !ctx.out_dir.empty() ? ctx.out_dir + "/sample_cache" : sample_cache_dir;
+
+  // 1. The base calibration, with its replicate seeds.
+  RunStore store(":memory:");
+  auto calibrate = [&](const Scenario& sc, const std::string& label) {
+    const RunRecord run = store.create_run(NewRun{RunType::calibration, std::nullopt, scenario_to_json(sc), "diagnosis"});
+    log("calibrating: " + label);
+    CalibrationCallbacks cb;
+    cb.simulate = callbacks.simulate;
+    RunContext sub{"", ctx.progress, ctx.cancel};
+    json summary = run_calibration(sc, data, store, run.id, sub, cb, cache);
+    if (summary.value("status", std::string()) == "cancelled") throw Cancelled();
+    if (!summary["best"].is_object()) throw std::runtime_error("calibration '" + label + "' produced no usable evaluation");
+    return summary;
+  };
+  const json base = calibrate(s, "base model");
+  std::vector<double> depth, field, sd, sim0;
+  std::vector<int> n_probes;
+  for (const auto& row : base["best"]["profile"]) {
+    depth.push_back(row["depth_m"].get<double>());
+    field.push_back(row["field_mpa"].get<double>());
+    sd.push_back(row["field_sd_mpa"].is_number() ? row["field_sd_mpa"].get<double>() : 0.0);
+    n_probes.push_back(row["field_n"].is_number() ? std::max(1, row["field_n"].get<int>()) : 1);
+    sim0.push_back(row["sim_binned_mpa"].is_number() ? row["sim_binned_mpa"].get<double>() : std::nan(""));
+  }
+  const size_t n = depth.size();
+  for (double v : sim0)
+    if (!std::isfinite(v)) throw std::runtime_error("the calibrated model has no CI at some compared depth");
+  // 2. Noise per depth: field standard error and the replicate spread of the simulation.
+  std::vector<std::vector<double>> reps;
+  for (const auto& run : base["replicates"]["runs"]) reps.push_back(doubles_of(run["profile"]["ci_mpa"]));
+  std::vector<double> sim_sd(n, 0.0), sigma(n);
+  for (size_t k = 0; k < n && reps.size() >= 2; ++k) {
+    double m = 0.0, v = 0.0;
+    for (const auto& r : reps) m += r[k] / reps.size();
+    for (const auto& r : reps) v += (r[k] - m) * (r[k] - m) / (reps.size() - 1);
+    sim_sd[k] = std::sqrt(v);
+  }
+  // A few probes' sd is a poor estimate where readings are few or clipped at zero (shallow
+  // depths): it is floored at the objective's sd_floor_mpa before it becomes a standard error.
+  const double sd_floor = base_spec.objective.sd_floor_mpa;
+  for (size_t k = 0; k < n; ++k) {
+    const double sd_k = std::max(sd[k], sd_floor);
+    sigma[k] = std::max(1e-3, std::sqrt(sd_k * sd_k / n_probes[k] + sim_sd[k] * sim_sd[k]));
+  }
+  const double rho = std::max(pooled_lag1_correlation(reps), dspec.field_rho);
+  const int p_base = static_cast<int>(base_spec.size());
+  const GapTest gap = gap_test(depth, field, sim0, sigma, rho, p_base, dspec.alpha, dspec.z_flag);
+  log("gap test: Q = " + std::to_string(gap.q_white) + ", dof " + std::to_string(gap.dof) + ", p = " +
+      std::to_string(gap.p_value));
+  const double bic0 = gap.q_white + p_base * std::log(static_cast<double>(n));
+
+  // 3. Screening: one DEM evaluation per base parameter and per candidate.
+  std::vector<double> best_values;
+  for (const auto& p : base_spec.parameters) best_values.push_back(base["best"]["parameters"][p.id].get<double>());
+  Eigen::VectorXd r(static_cast<Eigen::Index>(n));
+  for (size_t k = 0; k < n; ++k) r(static_cast<Eigen::Index>(k)) = field[k] - sim0[k];
+  // A compacted layer goes where the field is above the model (the largest such interval);
+  // its edges are tried on and half a depth step outside the interval's end depths.
+  const double dz = n > 1 ? depth[1] - depth[0] : 0.01;
+  double layer_top = depth.front(), layer_bottom = depth.front() + dz;
+  {
+    double best_size = -1.0;
+    for (const auto& f : gap.flagged)
+      if (f["sign"] == 1 && f["size_mpa"].get<double>() * f["depths"].get<double>() > best_size) {
+        best_size = f["size_mpa"].get<double>() * f["depths"].get<double>();
+        layer_top = f["top_m"].get<double>();
+        layer_bottom = f["bottom_m"].get<double>();
+      }
+    if (best_size < 0) {
+      size_t kmax = 0;
+      for (size_t k = 1; k < n; ++k)
+        if (gap.z[k] > gap.z[kmax]) kmax = k;
+      layer_top = layer_bottom = depth[kmax];
+    }
+  }
+  auto place = [&](double top, double bottom) {
+    Scenario p = s;
+    CompactedLayerEffect& c = p.effects.compacted_layer;
+    c.top_depth_m = std::clamp(top, 0.0, 0.3);
+    c.thickness_m = std::clamp(bottom - top, 0.005, 0.2);
+    c.edge_m = std::min(0.5 * dz, c.thickness_m);
+    return p;
+  };
+  Scenario placed = place(layer_top - 0.5 * dz, layer_bottom + 0.5 * dz);
+  CalibrationEvaluator base_eval(s, base_spec, data, cache, callbacks.simulate, nullptr, ctx.cancel);
+  base_eval.prepare(base_spec.seeds);
+  const EvaluationResult at_best = base_eval.evaluate(best_values, base_spec.seeds);
+  std::vector<double> sim_best = at_best.profile.ci_mpa;
+  Eigen::MatrixXd jb(static_cast<Eigen::Index>(n), static_cast<Eigen::Index>(p_base));
+  for (int j = 0; j < p_base; ++j) {
+    const ParameterSpec& p = base_spec.parameters[static_cast<size_t>(j)];
+    const double u0 = to_unit(p, best_values[static_cast<size_t>(j)]);
+    const double du = u0 > 0.9 ? -0.05 : 0.05;
+    std::vector<double> v = best_values;
+    v[static_cast<size_t>(j)] = to_value(p, u0 + du);
+    const EvaluationResult e = base_eval.evaluate(v, base_spec.seeds);
+    for (size_t k = 0; k < n; ++k) jb(static_cast<Eigen::Index>(k), j) = (e.profile.ci_mpa[k] - sim_best[k]) / du;
+  }
+  const double cv0 = held_out_error(r, jb, nullptr, 0, 0, sigma, dspec.blocks);
+  json candidates = json::array();
+  struct Screened {
+    std::string effect;
+    double q_lin, a;
+  };
+  std::vector<Screened> screened;
+  std::vector<size_t> all(n);
+  for (size_t k = 0; k < n; ++k) all[k] = k;
+  for (const auto& e : dspec.effects) {
+    const MainParameter mp = main_parameter(e, s);
+    const EffectParameter& range = effect_parameter(e, mp.key);
+    CalibrationSpec one = base_spec;
+    one.parameters.push_back(effect_parameter_spec(e, mp.key, range.lower, range.upper, mp.off));
+    const double step = std::min(mp.step, range.upper - mp.off);
+    const double a_lo = range.lower - mp.off, a_hi = range.upper - mp.off;
+    // The effect's sensitivity column at one placement (only the layer has several).
+    auto column = [&](const Scenario& where) {
+      CalibrationEvaluator ev(where, one, data, cache, callbacks.simulate, nullptr, ctx.cancel);
+      ev.prepare(base_spec.seeds);
+      std::vector<double> v = best_values;
+      v.push_back(mp.off + step);
+      const EvaluationResult on = ev.evaluate(v, base_spec.seeds);
+      Eigen::VectorXd je(static_cast<Eigen::Index>(n));
+      for (size_t k = 0; k < n; ++k) je(static_cast<Eigen::Index>(k)) = (on.profile.ci_mpa[k] - sim_best[k]) / step;
+      return je;
+    };
+    Eigen::VectorXd je = column(placed);
+    LinearFit fit = bounded_fit(all, r, jb, &je, a_lo, a_hi, sigma, rho, true);
+    if (e == "compacted_layer") {
+      for (double top : {layer_top - 0.5 * dz, layer_top})
+        for (double bottom : {layer_bottom, layer_bottom + 0.5 * dz}) {
+          if (top == layer_top - 0.5 * dz && bottom == layer_bottom + 0.5 * dz) continue;  // done above
+          if (bottom - top < 0.005) continue;
+          const Scenario where = place(top, bottom);
+          const Eigen::VectorXd col = column(where);
+          const LinearFit f = bounded_fit(all, r, jb, &col, a_lo, a_hi, sigma, rho, true);
+          if (f.q < fit.q) {
+            fit = f;
+            je = col;
+            placed = where;
+          }
+        }
+    }
+    const double cv = held_out_error(r, jb, &je, a_lo, a_hi, sigma, dspec.blocks);
+    screened.push_back({e, fit.q, fit.a});
+    candidates.push_back({{"effect", e},
+                          {"screen", {{"parameter", mp.key},
+                                      {"value", mp.off + fit.a},
+                                      {"q_linear", fit.q},
+                                      {"held_out_error", cv}}}});
+    log("screened " + e + ": linearised Q " + std::to_string(fit.q));
+  }
+
+  // 4. Full recalibration of the most promising candidates: base and effect together.
+  std::vector<size_t> order(screened.size());
+  for (size_t k = 0; k < order.size(); ++k) order[k] = k;
+  std::sort(order.begin(), order.end(), [&](size_t a, size_t b) { return screened[a].q_lin < screened[b].q_lin; });
+  const double rms0 = std::sqrt(gap.q_white / n);
+  const double mare0 = mare_of(sim0, field);
+  for (size_t rank = 0; rank < order.size(); ++rank) {
+    const size_t c = order[rank];
+    json& cand = candidates[c];
+    cand["screen_rank"] = rank + 1;
+    const std::string& e = screened[c].effect;
+    if (static_cast<int>(rank) >= dspec.confirm) {
+      cand["confirmed"] = false;
+      continue;
+    }
+    const MainParameter mp = main_parameter(e, s);
+    CalibrationSpec full = base_spec;
+    for (size_t j = 0; j < full.parameters.size(); ++j) full.parameters[j].start = best_values[j];
+    const EffectParameter& range = effect_parameter(e, mp.key);
+    full.parameters.push_back(effect_parameter_spec(e, mp.key, range.lower, range.upper, mp.off + screened[c].a));
+    if (e == "tool_interface") full.parameters.push_back(effect_parameter_spec(e, "adhesion_kpa", 0.0, 50.0, 0.0));
+    if (e == "compacted_layer") {
+      // Top and thickness free within a depth step of the best screened placement.
+      const CompactedLayerEffect& cl = placed.effects.compacted_layer;
+      full.parameters.push_back(effect_parameter_spec(e, "top_depth_m", std::max(0.0, cl.top_depth_m - dz),
+                                                      std::min(0.3, cl.top_depth_m + dz), cl.top_depth_m));
+      full.parameters.push_back(effect_parameter_spec(e, "thickness_m", std::max(0.005, cl.thickness_m - dz),
+                                                      std::min(0.2, cl.thickness_m + dz), cl.thickness_m));
+    }
+    // A placed layer's depth parameters give a profile that moves in steps (when an edge crosses
+    // a compared depth): a global stage over half the budget finds the right step first.
+    const bool stepwise = e == "compacted_layer";
+    full.global.enabled = stepwise;
+    full.global.algorithm = "GN_CRS2_LM";
+    full.global.max_evals = dspec.confirm_max_evals / 2;
+    full.local.enabled = true;
+    full.local.algorithm = full.size() >= 2 ? "LN_BOBYQA" : "LN_SBPLX";
+    full.local.max_evals = stepwise ? dspec.confirm_max_evals - full.global.max_evals : dspec.confirm_max_evals;
+    full.max_evals = dspec.confirm_max_evals;
+    full.replicates = 0;
+    full.replicate_seeds.clear();
+    Scenario sc = placed;
+    sc.extra["calibration"] = calibration_spec_to_json(full);
+    const json refit = calibrate(sc, "base + " + e);
+    std::vector<double> sim1;
+    for (const auto& row : refit["best"]["profile"]) sim1.push_back(row["sim_binned_mpa"].get<double>());
+    std::vector<double> z1(n);
+    for (size_t k = 0; k < n; ++k) z1[k] = (field[k] - sim1[k]) / sigma[k];
+    const double q1 = whitened_q(z1, rho);
+    const int k_params = static_cast<int>(full.size());
+    const double bic = q1 + k_params * std::log(static_cast<double>(n));
+    const double rms1 = std::sqrt(q1 / n);
+    cand["confirmed"] = true;
+    cand["params"] = refit["best"]["parameters"];
+    cand["q"] = q1;
+    cand["criterion"] = bic;
+    cand["delta_bic"] = bic - bic0;
+    cand["gap_before_rms_z"] = rms0;
+    cand["gap_after_rms_z"] = rms1;
+    cand["mare_before_pct"] = mare0;
+    cand["mare_after_pct"] = mare_of(sim1, field);
+    cand["shrink_pct"] = 100.0 * (1.0 - rms1 / rms0);
+    const double above_noise = gap.q_white - gap.dof;
+    cand["explained_fraction"] = above_noise > 0 ? std::clamp((gap.q_white - q1) / above_noise, 0.0, 1.0) : 0.0;
+    cand["held_out_error"] = cand["screen"]["held_out_error"];
+    cand["held_out_error_base"] = cv0;
+    const double cv = cand["screen"]["held_out_error"].get<double>();
+    cand["counts"] = gap.significant && bic < bic0 - dspec.bic_margin && std::isfinite(cv) && std::isfinite(cv0) &&
+                     cv < (1.0 - dspec.cv_margin) * cv0;
+    cand["simulated_mpa"] = sim1;
+  }
+  for (auto& cand : candidates)
+    if (!cand.contains("shrink_pct")) {
+      cand["params"] = json::object();
+      cand["shrink_pct"] = nullptr;
+      cand["criterion"] = nullptr;
+      cand["counts"] = false;
+    }
+
+  // 5. The verdict.
+  json verdict{{"kind", "none"}};
+  std::vector<const json*> counting;
+  for (const auto& cand : candidates)
+    if (cand["counts"] == true) counting.push_back(&cand);
+  std::sort(counting.begin(), counting.end(),
+            [](const json* a, const json* b) { return (*a)["criterion"].get<double>() < (*b)["criterion"].get<double>(); });
+  if (!gap.significant) {
+    verdict["reason"] = "no significant gap: the misfit is within the noise (p = " + std::to_string(gap.p_value) + ")";
+  } else if (counting.empty()) {
+    verdict["reason"] = "a significant gap that no candidate explains clearly (BIC and held-out error)";
+  } else {
+    std::vector<std::string> tied;
+    const double best = (*counting[0])["criterion"].get<double>();
+    for (const json* c : counting)
+      if ((*c)["criterion"].get<double>() <= best + dspec.class_bic_window) tied.push_back((*c)["effect"]);
+    if (tied.size() == 1) {
+      verdict = {{"kind", "effect"}, {"effect", tied[0]}};
+    } else {
+      verdict = {{"kind", "class"}, {"effects", tied},
+                 {"reason", "these effects fit the data equally well (BIC within " + std::to_string(dspec.class_bic_window) +
+                                "): this profile cannot tell them apart"}};
+    }
+  }
+  json profile = json::array();
+  for (size_t k = 0; k < n; ++k)
+    profile.push_back({{"depth_m", depth[k]},      {"field_mpa", field[k]},      {"field_sd_mpa", sd[k]},
+                       {"field_n", n_probes[k]},   {"sim_mpa", sim0[k]},         {"sim_sd_mpa", sim_sd[k]},
+                       {"sigma_mpa", sigma[k]},    {"residual_mpa", gap.residual_mpa[k]}, {"z", gap.z[k]}});
+  json report{{"verdict", verdict},
+              {"flagged_intervals", gap.flagged},
+              {"candidates", candidates},
+              {"gap_test", {{"q_whitened", gap.q_white}, {"dof", gap.dof}, {"p_value", gap.p_value},
+                            {"alpha", dspec.alpha}, {"significant", gap.significant}, {"rho", rho}}},
+              {"base", {{"parameters", base["best"]["parameters"]}, {"objective", base["best"]["objective"]},
+                        {"rms_z", rms0}, {"mare_pct", mare0}, {"criterion", bic0}, {"held_out_error", cv0}}},
+              {"profile", profile},
+              {"spec", diagnosis_spec_to_json(dspec)},
+              {"wall_s", seconds_since(t0)}};
+  if (!ctx.out_dir.empty()) {
+    ensure_directory(ctx.out_dir);
+    write_text_file(ctx.out_dir + "/report.json", report.dump(2) + "\n");
+  }
+  return report;
+}
+
+}  // namespace conedem

@@ -1,0 +1,190 @@
+// The gap diagnosis (optimizer/diagnosis.hpp): its statistics against closed forms, and the
+// whole procedure on a closed-form surrogate of the penetration test whose effects have known
+// signatures: "no gap" on data drawn from the model itself, the planted effect found, bad
+// input refused naming the field.
+#include <catch2/catch.hpp>
+
+#include <cmath>
+
+#include "optimizer/diagnosis.hpp"
+#include "optimizer/synth.hpp"
+
+using namespace conedem;
+
+namespace {
+
+// CI(z) = a z (a = bond strength of layer 0 / 1e5, MPa per m) plus the effects' signatures:
+// rolling resistance scales the profile by (1 + 2 mu_r); a compacted layer adds 0.4 (factor - 1)
+// MPa over its depths; a strength gradient adds 20 per_m z^2; the tool interface scales by
+// (1 + friction - 0.3). A small seed-dependent wiggle makes replicate seeds differ.
+SimulateFn surrogate() {
+  return [](const Scenario& s, const std::vector<double>& depths, std::atomic<bool>*) {
+    SimulatedProfile p;
+    const double a = s.layers[0].bond_tensile_strength_pa / 1e5;
+    const EffectsConfig& e = s.effects;
+    for (double z : depths) {
+      double ci = a * z;
+      if (e.rolling_resistance.enabled) ci *= 1.0 + 2.0 * e.rolling_resistance.coefficient;
+      if (e.compacted_layer.enabled) ci += 0.4 * (bond_strength_factor(e, z) - 1.0);
+      if (e.strength_gradient.enabled) ci += 20.0 * e.strength_gradient.per_m * z * z;
+      if (e.tool_interface.enabled) ci *= 1.0 + e.tool_interface.friction - 0.3;
+      ci += 0.004 * std::sin(1000.0 * z + 0.7 * static_cast<double>(s.seed));
+      p.depth_m.push_back(z);
+      p.ci_mpa.push_back(ci);
+      p.trend_mpa.push_back(ci);
+    }
+    return p;
+  };
+}
+
+Scenario diagnosis_case(const json& diagnosis = json::object()) {
+  json j = json::parse(R"({
+    "container": {"side_m": 0.1, "height_m": 0.25},
+    "penetration": {"depth_m": 0.15},
+    "calibration": {
+      "parameters": [{"name": "bond_strength", "layer": 0, "lower": 1e5, "upper": 2e6, "log": true}],
+      "global": null, "local": {"algorithm": "LN_SBPLX", "max_evals": 30}, "max_evals": 30, "replicates": 3
+    }
+  })");
+  j["diagnosis"] = diagnosis;
+  return diagnosis_scenario_from_json(j);
+}
+
+// Field data: the surrogate with the given effect on a packing seed the diagnosis does not
+// use, 16 probes of sd 0.05 MPa.
+MeasuredProfile field_of(const std::string& effect, const std::vector<std::pair<std::string, double>>& settings) {
+  Scenario s = with_effect(diagnosis_case(), effect, settings);
+  s.seed = 77;
+  s.layers[0].bond_tensile_strength_pa = 8e5;  // a = 8 MPa/m
+  std::vector<double> depths;
+  for (int k = 1; k <= 15; ++k) depths.push_back(0.01 * k);
+  const SimulatedProfile sim = surrogate()(s, depths, nullptr);
+  ProbeNoise noise;
+  noise.probes = 16;
+  noise.sd_mpa = 0.05;
+  noise.correlation_m = 0.02;
+  noise.seed = 5;
+  return synthesize_probes(depths, sim.ci_mpa, noise);
+}
+
+}  // namespace
+
+TEST_CASE("chi-square upper tail against tabulated and closed-form values", "[diagnosis][analytic]") {
+  CHECK(chi_square_upper(3.841459, 1) == Approx(0.05).margin(1e-5));
+  CHECK(chi_square_upper(18.307038, 10) == Approx(0.05).margin(1e-5));
+  CHECK(chi_square_upper(37.566235, 20) == Approx(0.01).margin(1e-5));
+  for (double x : {0.5, 2.0, 9.0}) CHECK(chi_square_upper(x, 2) == Approx(std::exp(-x / 2)).epsilon(1e-10));
+  CHECK(chi_square_upper(0.0, 5) == 1.0);
+}
+
+TEST_CASE("pooled lag-1 correlation recovers the rho of AR(1) replicate profiles", "[diagnosis][analytic]") {
+  Rng rng(3);
+  auto normal = [&] {
+    const double u1 = std::max(1e-300, rng.uniform()), u2 = rng.uniform();
+    return std::sqrt(-2 * std::log(u1)) * std::cos(2 * M_PI * u2);
+  };
+  std::vector<std::vector<double>> reps(400, std::vector<double>(30));
+  for (auto& r : reps) {
+    double e = normal();
+    for (size_t k = 0; k < r.size(); ++k) {
+      if (k) e = 0.6 * e + std::sqrt(1 - 0.36) * normal();
+      r[k] = 1.0 + 0.1 * k + 0.2 * e;
+    }
+  }
+  CHECK(pooled_lag1_correlation(reps) == Approx(0.6).margin(0.03));
+}
+
+TEST_CASE("gap test: whitened chi-square, flagged intervals with sign and size", "[diagnosis][analytic]") {
+  const std::vector<double> depth = {0.01, 0.02, 0.03, 0.04, 0.05, 0.06};
+  const std::vector<double> sim = {1, 1, 1, 1, 1, 1}, sigma = {0.1, 0.1, 0.1, 0.1, 0.1, 0.1};
+  // The field is 0.5 MPa above the model at 0.03-0.04 m, a lone 0.25 MPa below at 0.06 m.
+  const std::vector<double> field = {1.0, 1.05, 1.5, 1.5, 1.0, 0.75};
+  const GapTest t = gap_test(depth, field, sim, sigma, 0.0, 1, 0.01, 2.0);
+  CHECK(t.q_white == Approx(0.25 + 25 + 25 + 6.25));
+  CHECK(t.dof == 5);
+  CHECK(t.significant);
+  // 0.06 m is a lone depth at |z| = 2.5: beyond z_flag, but a lone depth needs |z| > z_flag + 1.
+  REQUIRE(t.flagged.size() == 1);
+  CHECK(t.flagged[0]["top_m"] == 0.03);
+  CHECK(t.flagged[0]["bottom_m"] == 0.04);
+  CHECK(t.flagged[0]["sign"] == 1);
+  CHECK(t.flagged[0]["size_mpa"].get<double>() == Approx(0.5));
+  CHECK(t.flagged[0]["size_pct"].get<double>() == Approx(100.0 / 3.0));
+  const GapTest lone = gap_test(depth, {1.0, 1.05, 1.5, 1.5, 1.0, 0.6}, sim, sigma, 0.0, 1, 0.01, 2.0);
+  REQUIRE(lone.flagged.size() == 2);
+  CHECK(lone.flagged[1]["sign"] == -1);
+  CHECK(lone.flagged[1]["top_m"] == 0.06);
+  // With correlated noise a smooth bump weighs less (neighbours repeat each other), a sign
+  // change between neighbours more.
+  const std::vector<double> bump = {1.0, 1.3, 1.5, 1.5, 1.3, 1.0}, zigzag = {1.0, 1.3, 0.7, 1.3, 0.7, 1.0};
+  CHECK(gap_test(depth, bump, sim, sigma, 0.8, 1, 0.01, 2.0).q_white < gap_test(depth, bump, sim, sigma, 0.0, 1, 0.01, 2.0).q_white);
+  CHECK(gap_test(depth, zigzag, sim, sigma, 0.8, 1, 0.01, 2.0).q_white >
+        gap_test(depth, zigzag, sim, sigma, 0.0, 1, 0.01, 2.0).q_white);
+  // Residuals within the noise: not significant, nothing flagged.
+  const GapTest quiet = gap_test(depth, {1.05, 0.95, 1.02, 1.0, 0.9, 1.1}, sim, sigma, 0.0, 1, 0.01, 2.0);
+  CHECK_FALSE(quiet.significant);
+  CHECK(quiet.flagged.empty());
+}
+
+TEST_CASE("diagnosis spec errors name the field", "[diagnosis][config]") {
+  auto field_of_error = [](const json& d) {
+    try {
+      diagnosis_case(d);
+    } catch (const ConfigError& e) {
+      return e.field();
+    }
+    return std::string("(accepted)");
+  };
+  CHECK(field_of_error({{"effects", {"compacted_layer", "teleportation"}}}) == "diagnosis.effects[1]");
+  CHECK(field_of_error({{"alpha", 2.0}}) == "diagnosis.alpha");
+  CHECK(field_of_error({{"confrim", 2}}) == "diagnosis.confrim");
+  CHECK(field_of_error({{"effects", {"strength_gradient"}}, {"confirm", 1}}) == "(accepted)");
+  Scenario s = diagnosis_case();
+  json cal = s.extra["calibration"];
+  cal["replicates"] = 0;
+  s.extra["calibration"] = cal;
+  CHECK_THROWS_WITH(run_diagnosis(diagnosis_scenario_from_json(scenario_to_json(s)), field_of("none", {}), RunContext{},
+                                  {surrogate(), {}}),
+                    Catch::Contains("replicate"));
+}
+
+TEST_CASE("diagnosis on data drawn from the model itself says there is no significant gap", "[diagnosis]") {
+  const json report = run_diagnosis(diagnosis_case(), field_of("none", {}), RunContext{}, {surrogate(), {}});
+  INFO(report.dump(1));
+  CHECK(report["verdict"]["kind"] == "none");
+  CHECK(report["gap_test"]["significant"] == false);
+  CHECK(report["flagged_intervals"].empty());
+  CHECK(report["candidates"].size() == effect_catalogue().size());
+}
+
+TEST_CASE("diagnosis finds a planted compacted layer, where it lies, and how far the gap shrinks", "[diagnosis]") {
+  const MeasuredProfile field =
+      field_of("compacted_layer", {{"top_depth_m", 0.06}, {"thickness_m", 0.04}, {"factor", 3.0}, {"edge_m", 0.005}});
+  const json report = run_diagnosis(diagnosis_case(), field, RunContext{}, {surrogate(), {}});
+  INFO(report.dump(1));
+  REQUIRE(report["gap_test"]["significant"] == true);
+  CHECK(report["verdict"]["kind"] == "effect");
+  CHECK(report["verdict"]["effect"] == "compacted_layer");
+  // The flagged interval covers the layer (0.06-0.10 m), field above the model.
+  bool covered = false;
+  for (const auto& f : report["flagged_intervals"])
+    if (f["sign"] == 1 && f["top_m"].get<double>() <= 0.075 && f["bottom_m"].get<double>() >= 0.085) covered = true;
+  CHECK(covered);
+  for (const auto& c : report["candidates"]) {
+    if (c["effect"] != "compacted_layer") continue;
+    CHECK(c["shrink_pct"].get<double>() > 50.0);
+    CHECK(c["params"]["compacted_layer.factor"].get<double>() == Approx(3.0).epsilon(0.25));
+  }
+}
+
+TEST_CASE("diagnosis finds a planted strength gradient", "[diagnosis]") {
+  const json report =
+      run_diagnosis(diagnosis_case(), field_of("strength_gradient", {{"per_m", 15.0}}), RunContext{}, {surrogate(), {}});
+  INFO(report.dump(1));
+  CHECK(report["gap_test"]["significant"] == true);
+  const json& v = report["verdict"];
+  const bool found = (v["kind"] == "effect" && v["effect"] == "strength_gradient") ||
+                     (v["kind"] == "class" &&
+                      std::find(v["effects"].begin(), v["effects"].end(), "strength_gradient") != v["effects"].end());
+  CHECK(found);
+}
