@@ -494,12 +494,31 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
         }
     }
     const double cv = held_out_error(r, jb, &je, a_lo, a_hi, sigma, dspec.blocks);
+    // How much of the effect's signature the base parameters can reproduce: R^2 of its
+    // standardised sensitivity column regressed on theirs. Near 1, no profile can tell the
+    // effect from a change of the base parameters.
+    double r2 = 0.0;
+    {
+      Eigen::VectorXd y(static_cast<Eigen::Index>(n));
+      Eigen::MatrixXd X(static_cast<Eigen::Index>(n), jb.cols());
+      for (size_t k = 0; k < n; ++k) {
+        const auto i = static_cast<Eigen::Index>(k);
+        y(i) = je(i) / sigma[k];
+        X.row(i) = jb.row(i) / sigma[k];
+      }
+      if (y.squaredNorm() > 0.0 && X.cols() > 0) {
+        const Eigen::VectorXd coef = X.completeOrthogonalDecomposition().solve(y);
+        r2 = std::clamp(1.0 - (y - X * coef).squaredNorm() / y.squaredNorm(), 0.0, 1.0);
+      }
+    }
     screened.push_back({e, fit.q, fit.a});
     candidates.push_back({{"effect", e},
                           {"screen", {{"parameter", mp.key},
                                       {"value", mp.off + fit.a},
                                       {"q_linear", fit.q},
-                                      {"held_out_error", cv}}}});
+                                      {"held_out_error", cv},
+                                      {"base_r2", r2}}},
+                          {"absorbed_by_base", r2 > 0.98}});
     log("screened " + e + ": linearised Q " + std::to_string(fit.q));
   }
 
@@ -589,8 +608,13 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
     if (cand["counts"] == true) counting.push_back(&cand);
   std::sort(counting.begin(), counting.end(),
             [](const json* a, const json* b) { return (*a)["criterion"].get<double>() < (*b)["criterion"].get<double>(); });
+  json absorbed = json::array();
+  for (const auto& cand : candidates)
+    if (cand["absorbed_by_base"] == true) absorbed.push_back(cand["effect"]);
   if (!gap.significant) {
     verdict["reason"] = "no significant gap: the misfit is within the noise (p = " + std::to_string(gap.p_value) + ")";
+    // Effects whose signature the base parameters reproduce cannot be ruled out by any fit.
+    if (!absorbed.empty()) verdict["indistinguishable_from_base"] = absorbed;
   } else if (counting.empty()) {
     verdict["reason"] = "a significant gap that no candidate explains clearly (BIC and held-out error)";
   } else {

@@ -47,6 +47,8 @@ const std::vector<Command>& commands() {
       {"calibrate", "NLopt calibration against a measured profile, resumable (docs/calibration.md)", cmd_calibrate},
       {"runs", "list and show the runs of a run database", cmd_runs},
       {"synth", "synthetic field profile with a withheld effect (docs/diagnosis.md)", cmd_synth},
+      {"diagnose", "where a calibrated model misses the field, and which effect explains it", cmd_diagnose},
+      {"blindcheck", "score the diagnosis on synthetic data with withheld effects", cmd_blindcheck},
       {"serve", "REST API, job queue and dashboard (see docs/service.md)", cmd_serve},
       {"help", "show this help", cmd_help},
   };

@@ -14,6 +14,8 @@ int cmd_bench(int argc, char** argv);
 int cmd_calibrate(int argc, char** argv);  // server/cmd_calibrate.cpp
 int cmd_runs(int argc, char** argv);       // server/cmd_calibrate.cpp
 int cmd_synth(int argc, char** argv);      // server/cmd_synth.cpp
+int cmd_diagnose(int argc, char** argv);   // server/cmd_diagnose.cpp
+int cmd_blindcheck(int argc, char** argv); // server/cmd_diagnose.cpp
 Scenario load_scenario(const std::string& path);  // a scenario file, validated; "" gives the defaults
 int main_dispatch(int argc, char** argv);
 }  // namespace conedem::cli

@@ -10,6 +10,7 @@
 #include "optimizer/calibration.hpp"
 #include "optimizer/calibration_objective.hpp"
 #include "optimizer/calibration_spec.hpp"
+#include "optimizer/diagnosis.hpp"
 #include "optimizer/penetration_job.hpp"
 #include "optimizer/sweep_job.hpp"
 #include "solver/penetration.hpp"
@@ -235,13 +236,56 @@ JobRunnerSpec calibration_runner() {
   return spec;
 }
 
+JobRunnerSpec diagnosis_runner() {
+  JobRunnerSpec spec;
+  spec.needs_dataset = true;
+  spec.uses_dataset = true;
+  spec.validate = [](const nlohmann::json& config, bool) {
+    const Scenario s = diagnosis_scenario_from_json(config);
+    validate_penetration(s);
+    if (calibration_spec_from_scenario(s).replicates < 2)
+      throw ConfigError("calibration.replicates", "the diagnosis needs at least 2 replicate seeds");
+  };
+  spec.resolve = [](const nlohmann::json& config) { return scenario_to_json(diagnosis_scenario_from_json(config)); };
+  spec.defaults = [] {
+    const nlohmann::json config{
+        {"calibration",
+         {{"parameters", {{{"name", "bond_strength"}, {"lower", 1e5}, {"upper", 3e6}, {"log", true}}}},
+          {"max_evals", 20},
+          {"replicates", 3}}},
+        {"diagnosis", nlohmann::json::object()}};
+    return scenario_to_json(diagnosis_scenario_from_json(config));
+  };
+  spec.estimate_particles = [](const nlohmann::json& config) {
+    return generated_particles(diagnosis_scenario_from_json(config));
+  };
+  spec.run = [](const JobInput& in) {
+    if (!in.dataset) throw ConfigError("dataset_id", "a diagnosis needs a measured profile");
+    const Scenario s = diagnosis_scenario_from_json(in.config);
+    comparison_set(calibration_spec_from_scenario(s), s, *in.dataset);
+    nlohmann::json report =
+        run_diagnosis(s, *in.dataset, RunContext{in.work_dir, in.progress, in.cancel}, {}, in.sample_cache_dir);
+    // GET /profile: the field against the calibrated base model, with the confirmed candidates.
+    nlohmann::json profile{{"depth_m", nlohmann::json::array()}, {"ci_mpa", nlohmann::json::array()},
+                           {"field_mpa", nlohmann::json::array()}, {"field_sd_mpa", nlohmann::json::array()}};
+    for (const auto& row : report["profile"]) {
+      profile["depth_m"].push_back(row["depth_m"]);
+      profile["ci_mpa"].push_back(row["sim_mpa"]);
+      profile["field_mpa"].push_back(row["field_mpa"]);
+      profile["field_sd_mpa"].push_back(row["field_sd_mpa"]);
+    }
+    report["profile_view"] = profile;
+    return report;
+  };
+  return spec;
+}
+
 }  // namespace
 
 const std::map<std::string, JobRunnerSpec>& job_runners() {
-  // diagnosis joins here when its module lands; until then the service rejects it at submission.
   static const std::map<std::string, JobRunnerSpec> runners = {
       {"settle", settle_runner()},           {"penetration", penetration_runner()}, {"shear", shear_runner()},
-      {"sweep", sweep_runner()},             {"calibration", calibration_runner()},
+      {"sweep", sweep_runner()},             {"calibration", calibration_runner()}, {"diagnosis", diagnosis_runner()},
   };
   return runners;
 }

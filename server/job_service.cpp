@@ -346,6 +346,7 @@ void JobService::remove(std::int64_t id) {
 
 json JobService::profile(std::int64_t id) {
   const RunRecord run = require(id);
+  if (run.result.is_object() && run.result.contains("profile_view")) return run.result["profile_view"];
   if (run.result.is_object() && run.result.contains("profile")) return run.result["profile"];
   throw ApiError(404, "not_available",
                  to_string(run.type) + " jobs have no cone-index profile" +

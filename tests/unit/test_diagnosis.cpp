@@ -6,43 +6,32 @@
 
 #include <cmath>
 
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <cstdlib>
+#include <filesystem>
+
+#include "db/store.hpp"
+#include "optimizer/blindcheck.hpp"
 #include "optimizer/diagnosis.hpp"
+#include "solver/output.hpp"
 #include "optimizer/synth.hpp"
 
 using namespace conedem;
 
 namespace {
 
-// CI(z) = a z (a = bond strength of layer 0 / 1e5, MPa per m) plus the effects' signatures:
-// rolling resistance scales the profile by (1 + 2 mu_r); a compacted layer adds 0.4 (factor - 1)
-// MPa over its depths; a strength gradient adds 20 per_m z^2; the tool interface scales by
-// (1 + friction - 0.3). A small seed-dependent wiggle makes replicate seeds differ.
-SimulateFn surrogate() {
-  return [](const Scenario& s, const std::vector<double>& depths, std::atomic<bool>*) {
-    SimulatedProfile p;
-    const double a = s.layers[0].bond_tensile_strength_pa / 1e5;
-    const EffectsConfig& e = s.effects;
-    for (double z : depths) {
-      double ci = a * z;
-      if (e.rolling_resistance.enabled) ci *= 1.0 + 2.0 * e.rolling_resistance.coefficient;
-      if (e.compacted_layer.enabled) ci += 0.4 * (bond_strength_factor(e, z) - 1.0);
-      if (e.strength_gradient.enabled) ci += 20.0 * e.strength_gradient.per_m * z * z;
-      if (e.tool_interface.enabled) ci *= 1.0 + e.tool_interface.friction - 0.3;
-      ci += 0.004 * std::sin(1000.0 * z + 0.7 * static_cast<double>(s.seed));
-      p.depth_m.push_back(z);
-      p.ci_mpa.push_back(ci);
-      p.trend_mpa.push_back(ci);
-    }
-    return p;
-  };
-}
+// The closed-form stand-in of optimizer/blindcheck.hpp: CI(z) = (layer tensile strength /
+// 1e5 Pa) z MPa plus each effect's signature.
+SimulateFn surrogate() { return surrogate_penetration(); }
 
 Scenario diagnosis_case(const json& diagnosis = json::object()) {
   json j = json::parse(R"({
     "container": {"side_m": 0.1, "height_m": 0.25},
     "penetration": {"depth_m": 0.15},
     "calibration": {
-      "parameters": [{"name": "bond_strength", "layer": 0, "lower": 1e5, "upper": 2e6, "log": true}],
+      "parameters": [{"name": "bond_strength", "lower": 1e5, "upper": 2e6, "log": true}],
       "global": null, "local": {"algorithm": "LN_SBPLX", "max_evals": 30}, "max_evals": 30, "replicates": 3
     }
   })");
@@ -55,7 +44,7 @@ Scenario diagnosis_case(const json& diagnosis = json::object()) {
 MeasuredProfile field_of(const std::string& effect, const std::vector<std::pair<std::string, double>>& settings) {
   Scenario s = with_effect(diagnosis_case(), effect, settings);
   s.seed = 77;
-  s.layers[0].bond_tensile_strength_pa = 8e5;  // a = 8 MPa/m
+  for (auto& layer : s.layers) layer.bond_tensile_strength_pa = 8e5;  // a = 8 MPa/m at every depth
   std::vector<double> depths;
   for (int k = 1; k <= 15; ++k) depths.push_back(0.01 * k);
   const SimulatedProfile sim = surrogate()(s, depths, nullptr);
@@ -174,6 +163,7 @@ TEST_CASE("diagnosis finds a planted compacted layer, where it lies, and how far
     if (c["effect"] != "compacted_layer") continue;
     CHECK(c["shrink_pct"].get<double>() > 50.0);
     CHECK(c["params"]["compacted_layer.factor"].get<double>() == Approx(3.0).epsilon(0.25));
+    CHECK(c["params"]["compacted_layer.top_depth_m"].get<double>() == Approx(0.06).margin(0.006));
   }
 }
 
@@ -187,4 +177,83 @@ TEST_CASE("diagnosis finds a planted strength gradient", "[diagnosis]") {
                      (v["kind"] == "class" &&
                       std::find(v["effects"].begin(), v["effects"].end(), "strength_gradient") != v["effects"].end());
   CHECK(found);
+}
+
+TEST_CASE("a profile-scaling effect is reported as indistinguishable from the base parameters", "[diagnosis]") {
+  // In the stand-in, rolling resistance only scales CI(z) = a z, which the calibrated bond
+  // strength reproduces exactly: no fit can see it, and the report must say so.
+  const json report = run_diagnosis(diagnosis_case(), field_of("rolling_resistance", {{"coefficient", 0.4}}), RunContext{},
+                                    {surrogate(), {}});
+  CHECK(report["verdict"]["kind"] == "none");
+  const json& absorbed = report["verdict"]["indistinguishable_from_base"];
+  CHECK(std::find(absorbed.begin(), absorbed.end(), "rolling_resistance") != absorbed.end());
+  CHECK(std::find(absorbed.begin(), absorbed.end(), "compacted_layer") == absorbed.end());
+}
+
+TEST_CASE("blind check on the stand-in: identifiable effects found, no false positives", "[diagnosis][blindcheck]") {
+  BlindCheckOptions opt;
+  opt.cases = 15;
+  opt.seed = 3;
+  opt.noise.sd_mpa = 0.05;
+  const json r = run_blindcheck(diagnosis_case(), opt, RunContext{}, surrogate());
+  INFO(r.dump(1));
+  REQUIRE(r["cases"].size() == 15);
+  CHECK(r["identifiable_effect_cases"].get<int>() >= 3);
+  CHECK(r["top1_rate_identifiable"].get<double>() >= 0.8);
+  REQUIRE(r["no_effect_cases"].get<int>() >= 1);
+  CHECK(r["false_positive_rate"].get<double>() <= 0.1);
+  // Every case names its hidden truth and the verdict it got.
+  for (const auto& c : r["cases"]) {
+    CHECK(c["truth"].is_string());
+    CHECK(c["verdict"]["kind"].is_string());
+  }
+}
+
+TEST_CASE("conedem diagnose: report.json with the interface names, the run stored, bad input exits 2", "[diagnosis][cli]") {
+  namespace fs = std::filesystem;
+  const fs::path dir = fs::temp_directory_path() / ("conedem_diagnose_" + std::to_string(::getpid()));
+  fs::remove_all(dir);
+  fs::create_directories(dir);
+  const std::string d = dir.string();
+  auto run_cli = [](const std::string& args, const std::string& log) {
+    return WEXITSTATUS(std::system((std::string(CONEDEM_BINARY) + " " + args + " >" + log + " 2>&1").c_str()));
+  };
+  json config = scenario_to_json(diagnosis_case());
+  write_text_file(d + "/case.json", config.dump());
+  const MeasuredProfile field =
+      field_of("compacted_layer", {{"top_depth_m", 0.06}, {"thickness_m", 0.04}, {"factor", 3.0}, {"edge_m", 0.005}});
+  write_text_file(d + "/field.csv", profile_to_csv(field));
+  REQUIRE(run_cli("diagnose --config " + d + "/case.json --data " + d + "/field.csv --db " + d + "/runs.db --out " + d +
+                      "/out --model surrogate --quiet",
+                  d + "/log.txt") == 0);
+  const json report = json::parse(read_text_file(d + "/out/report.json"));
+  CHECK(report["verdict"]["kind"] == "effect");
+  CHECK(report["verdict"]["effect"] == "compacted_layer");
+  REQUIRE(report["flagged_intervals"].size() >= 1);
+  for (const char* key : {"top_m", "bottom_m", "sign", "size_mpa"}) CHECK(report["flagged_intervals"][0].contains(key));
+  for (const auto& c : report["candidates"])
+    for (const char* key : {"effect", "params", "shrink_pct", "criterion"}) CHECK(c.contains(key));
+  RunStore store(d + "/runs.db");
+  RunFilter f;
+  f.type = RunType::diagnosis;
+  const auto page = store.list_runs(f);
+  REQUIRE(page.total == 1);
+  CHECK(page.items[0].status == RunStatus::succeeded);
+  // An unknown candidate effect: exit 2 naming the key, nothing written.
+  config["diagnosis"]["effects"] = {"warp_drive"};
+  write_text_file(d + "/bad.json", config.dump());
+  CHECK(run_cli("diagnose --config " + d + "/bad.json --data " + d + "/field.csv --db " + d + "/runs.db --out " + d +
+                    "/bad --model surrogate --quiet",
+                d + "/bad.txt") == 2);
+  CHECK(read_text_file(d + "/bad.txt").find("diagnosis.effects[0]") != std::string::npos);
+  CHECK_FALSE(fs::exists(d + "/bad/report.json"));
+  // Blind check from the command line, on the stand-in.
+  REQUIRE(run_cli("blindcheck --cases 4 --seed 2 --model surrogate --probe-sd-mpa 0.05 --config " + d +
+                      "/case.json --out " + d + "/bc --quiet",
+                  d + "/bc.txt") == 0);
+  const json bc = json::parse(read_text_file(d + "/bc/blindcheck.json"));
+  CHECK(bc["cases"].size() == 4);
+  CHECK(bc.contains("top1_rate"));
+  CHECK(bc.contains("false_positive_rate"));
+  fs::remove_all(dir);
 }

@@ -101,15 +101,15 @@ TEST_CASE("health, version, OpenAPI document, job types and defaults", "[server]
   const json types = body_of(c.Get("/api/job-types"));
   std::set<std::string> names;
   for (const auto& t : types["types"]) names.insert(t["type"].get<std::string>());
-  CHECK(names == std::set<std::string>{"calibration", "penetration", "settle", "shear", "sweep"});
+  CHECK(names == std::set<std::string>{"calibration", "diagnosis", "penetration", "settle", "shear", "sweep"});
   for (const auto& t : types["types"])
-    CHECK(t["needs_dataset"] == (t["type"] == "calibration"));
+    CHECK(t["needs_dataset"] == (t["type"] == "calibration" || t["type"] == "diagnosis"));
 
   // The defaults are the solver's own resolved defaults, so the form starts from the truth.
   const json defaults = body_of(c.Get("/api/defaults?type=settle"));
   CHECK(defaults["config"] == scenario_to_json(Scenario{}));
   // Every type's defaults are a valid submission of that type (calibration needs a dataset).
-  for (const char* type : {"penetration", "shear", "sweep", "calibration"}) {
+  for (const char* type : {"penetration", "shear", "sweep", "calibration", "diagnosis"}) {
     INFO(type);
     auto d = c.Get((std::string("/api/defaults?type=") + type).c_str());
     REQUIRE(status_of(d) == 200);
@@ -269,7 +269,7 @@ TEST_CASE("bad job submissions are rejected with the field named and nothing que
       {R"({"type": "settle", "colour": "red"})", "unknown_field", "colour"},
       {R"({"config": {}})", "missing_field", "type"},
       {R"({"type": 7})", "invalid_type", "type"},
-      {R"({"type": "diagnosis"})", "unsupported_type", "type"},
+      {R"({"type": "diagnosis"})", "missing_field", "dataset_id"},
       {R"({"type": "teleport"})", "unsupported_type", "type"},
       {R"({"type": "settle", "config": [1]})", "invalid_type", "config"},
       {R"({"type": "settle", "config": {"contianer": {}}})", "invalid_config", "config.contianer"},
