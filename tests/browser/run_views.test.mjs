@@ -1,9 +1,11 @@
 // Browser test of the run pages of the other job types: a small shear test, a sweep of two
 // models and a calibration of three evaluations, submitted through the API against a real
-// `conedem serve` (two workers), then opened in headless Chromium. Each page must draw its
+// `conedem serve` (two workers), and a gap diagnosis stored by `conedem diagnose` (on its
+// closed-form stand-in, seconds) in the same database, then opened in headless Chromium. Each page must draw its
 // plots (pixels counted on every canvas) and tables with the numbers of the job's result, and
 // no console error may occur. Environment: see harness.mjs.
-import { mkdtempSync, rmSync, existsSync } from "node:fs";
+import { execFileSync } from "node:child_process";
+import { mkdtempSync, rmSync, existsSync, writeFileSync } from "node:fs";
 import { tmpdir } from "node:os";
 import { join } from "node:path";
 import assert from "node:assert/strict";
@@ -55,6 +57,16 @@ test("run pages of shear, sweep and calibration jobs draw their plots and tables
   assert.ok(existsSync(binary), "no conedem binary at " + binary + " (build first)");
   assert.ok(existsSync(chromiumPath), "no Chromium at " + chromiumPath + " (scripts/install-deps.sh --test)");
   const dir = mkdtempSync(join(tmpdir(), "conedem-views-"));
+  // Run 1: a diagnosis of a profile with a stiff layer at 0.06-0.10 m, stored before the server starts.
+  const depths = Array.from({ length: 15 }, (_, k) => 0.01 * (k + 1));
+  writeFileSync(join(dir, "field.csv"), "depth_m,ci_mpa,sd_mpa,n\n" + depths.map((z, k) =>
+    [z.toFixed(2), (8 * z + (z > 0.055 && z < 0.105 ? 0.8 : 0) + 0.01 * Math.sin(7 * k)).toFixed(4), "0.05", "16"].join(",")).join("\n") + "\n");
+  writeFileSync(join(dir, "case.json"), JSON.stringify({
+    container: { side_m: 0.1, height_m: 0.25 }, penetration: { depth_m: 0.15 },
+    calibration: { parameters: [{ name: "bond_strength", lower: 1e5, upper: 2e6, log: true }],
+                   global: null, local: { algorithm: "LN_SBPLX", max_evals: 30 }, max_evals: 30, replicates: 3 } }));
+  execFileSync(binary, ["diagnose", "--config", join(dir, "case.json"), "--data", join(dir, "field.csv"), "--db",
+                        join(dir, "conedem.db"), "--out", join(dir, "diagnosis"), "--model", "surrogate", "--quiet"]);
   const server = await startServer(dir, ["--workers", "2"]);
   const base = "http://127.0.0.1:" + server.port + "/";
   const context = await launchBrowser(dir);
@@ -112,6 +124,15 @@ test("run pages of shear, sweep and calibration jobs draw their plots and tables
     const items = (await (await fetch(base + "api/jobs/" + ids.calibration + "/iterations")).json()).items;
     assert.match(await page.textContent("#calibration-facts"), new RegExp("^" + items.length + " evaluations stored"));
     await shot(page, "calibration");
+
+    // Diagnosis: the field against the base model and the confirmed candidates, the tables.
+    await page.goto(base + "#/jobs/1");
+    await drawn("#diagnosis-chart", "the diagnosis plot");
+    assert.match(await page.textContent("#diagnosis-verdict"), /compacted_layer/);
+    await page.waitForFunction(() => document.querySelectorAll("#candidate-table tbody tr").length === 4);
+    await page.waitForSelector("#flagged-table tbody tr");
+    assert.match(await page.textContent("#diagnosis-chart"), /with compacted_layer/);
+    await shot(page, "diagnosis");
 
     assert.deepEqual(consoleErrors, [], "console errors:\n" + consoleErrors.join("\n"));
   } finally {

@@ -159,7 +159,8 @@ function runsView(v) {
 
 // -------------------------------------------------------------------------- run page
 // The result without the long arrays the type view plots (profiles, model rows, histories).
-const PLOTTED_KEYS = new Set(["profile", "binned", "models", "peaks", "files", "spec", "trend_coeffs"]);
+const PLOTTED_KEYS = new Set(["profile", "binned", "models", "peaks", "files", "spec", "trend_coeffs", "candidates",
+                              "flagged_intervals", "profile_view"]);
 function briefResult(result) {
   const out = {};
   for (const [k, v] of Object.entries(result)) {

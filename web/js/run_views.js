@@ -11,6 +11,8 @@
 //   shear:       shear force against displacement per normal load, peaks with the
 //                Mohr-Coulomb line, c and phi (/curves, result)
 //   sweep:       CI trend against area ratio per shape and height, the model table (/curves)
+//   diagnosis:   the field against the calibrated model and the confirmed candidates, flagged
+//                depths marked, the gap test, the flagged intervals and the candidate table (result)
 import { api } from "./api.js";
 import { ciDepthChart, historyChart, xyChart } from "./charts.js";
 import { fmtNumber, h } from "./dom.js";
@@ -249,10 +251,64 @@ async function sweepView(container, job, ctx) {
   ctx.track(xyChart(chart, { series: Array.from(groups.values()), xLabel: "area ratio", yLabel: "cone index (MPa)" }));
 }
 
+async function diagnosisView(container, job, ctx) {
+  const r = job.result;
+  if (job.status !== "succeeded" || !r) {
+    container.replaceChildren(h("p", { class: "muted" }, job.status === "running"
+      ? "calibrating the base model, then screening and confirming the candidate effects (progress above)" : "no report"));
+    return;
+  }
+  const p = r.profile;
+  const depth = p.map((row) => row.depth_m);
+  const v = r.verdict;
+  const verdictText = v.kind === "effect" ? "the gap is explained by " + v.effect
+    : v.kind === "class" ? "one of " + v.effects.join(", ") + " (this profile cannot tell them apart)"
+    : "no effect: " + (v.reason || "no significant gap");
+  const g = r.gap_test;
+  const chart = h("div", { class: "chart", id: "diagnosis-chart" });
+  const simulated = [{ depth_m: depth, ci_mpa: p.map((row) => row.sim_mpa), label: "calibrated base model" }];
+  for (const c of r.candidates)
+    if (c.confirmed && c.simulated_mpa) simulated.push({ depth_m: depth, ci_mpa: c.simulated_mpa, label: "with " + c.effect });
+  // Flagged depths as a marker series at the field value: the intervals the test found.
+  const flaggedDepth = [], flaggedCi = [];
+  p.forEach((row) => {
+    if (r.flagged_intervals.some((f) => row.depth_m >= f.top_m - 1e-9 && row.depth_m <= f.bottom_m + 1e-9)) {
+      flaggedDepth.push(row.depth_m);
+      flaggedCi.push(row.field_mpa);
+    }
+  });
+  container.replaceChildren(
+    h("p", { id: "diagnosis-verdict", class: "verdict" }, "Verdict: " + verdictText),
+    h("p", { class: "muted" }, `gap test: whitened chi-square ${fmtNumber(g.q_whitened)} on ${g.dof} degrees of freedom, ` +
+      `p = ${fmtNumber(g.p_value)} (${g.significant ? "significant" : "within the noise"} at ${g.alpha}); ` +
+      `neighbouring depths correlated with rho = ${fmtNumber(g.rho)}`),
+    chart,
+    h("h4", {}, "Flagged intervals"),
+    r.flagged_intervals.length
+      ? table("flagged-table", ["top (m)", "bottom (m)", "field vs model", "size (MPa)", "size (%)", "depths"],
+          r.flagged_intervals.map((f) => [f.top_m, f.bottom_m, f.sign > 0 ? "above" : "below", f.size_mpa, f.size_pct, f.depths]))
+      : h("p", { class: "muted" }, "none"),
+    h("h4", {}, "Candidates"),
+    table("candidate-table", ["effect", "screen rank", "confirmed", "parameters", "shrink (%)", "MARE after (%)",
+                              "gap explained", "ΔBIC", "held-out error (base)", "counts", "like the base"],
+      r.candidates.map((c) => [c.effect, c.screen_rank, c.confirmed ? "yes" : "no",
+        Object.entries(c.params || {}).map(([k, x]) => k + " = " + fmtNumber(x)).join(", ") || "–",
+        c.shrink_pct, c.mare_after_pct, c.explained_fraction, c.delta_bic,
+        c.held_out_error !== undefined ? fmtNumber(c.held_out_error) + " (" + fmtNumber(c.held_out_error_base) + ")"
+                                       : fmtNumber(c.screen.held_out_error),
+        c.counts ? "yes" : "no", c.absorbed_by_base ? "indistinguishable" : ""])));
+  ctx.track(ciDepthChart(chart, {
+    measured: { depth_m: depth, ci_mpa: p.map((row) => row.field_mpa), sd_mpa: p.map((row) => row.field_sd_mpa), label: "measured mean" },
+    simulated,
+    samples: flaggedDepth.length ? { depth_m: flaggedDepth, ci_mpa: flaggedCi, label: "flagged depths" } : undefined,
+  }));
+}
+
 export const runViews = {
   settle: { title: "Settle history", render: settleView },
   penetration: { title: "Cone index profile", render: penetrationView },
   calibration: { title: "Calibration", render: calibrationView },
   shear: { title: "Direct shear", render: shearView },
   sweep: { title: "Geometry sweep", render: sweepView },
+  diagnosis: { title: "Gap diagnosis", render: diagnosisView },
 };
