@@ -8,6 +8,7 @@
 #include <unistd.h>
 #include <sys/wait.h>
 
+#include "test_util.hpp"
 #include "solver/output.hpp"
 #include "solver/scenario.hpp"
 
@@ -17,12 +18,7 @@ namespace fs = std::filesystem;
 namespace {
 
 std::string rejected_field(const json& j) {
-  try {
-    scenario_from_json(j);
-  } catch (const ConfigError& e) {
-    return e.field();
-  }
-  return "(accepted)";
+  return test::rejected_field_of([&] { scenario_from_json(j); });
 }
 
 std::string temp_dir(const std::string& name) {
@@ -32,11 +28,7 @@ std::string temp_dir(const std::string& name) {
   return p.string();
 }
 
-int run_cli(const std::string& args, const std::string& log) {
-  const std::string cmd = std::string(CONEDEM_BINARY) + " " + args + " >" + log + " 2>&1";
-  const int status = std::system(cmd.c_str());
-  return WEXITSTATUS(status);
-}
+using test::run_cli;
 
 }  // namespace
 

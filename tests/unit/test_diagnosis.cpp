@@ -16,6 +16,7 @@
 #include "optimizer/blindcheck.hpp"
 #include "optimizer/diagnosis.hpp"
 #include "solver/output.hpp"
+#include "test_util.hpp"
 #include "optimizer/synth.hpp"
 
 using namespace conedem;
@@ -116,14 +117,7 @@ TEST_CASE("gap test: whitened chi-square, flagged intervals with sign and size",
 }
 
 TEST_CASE("diagnosis spec errors name the field", "[diagnosis][config]") {
-  auto field_of_error = [](const json& d) {
-    try {
-      diagnosis_case(d);
-    } catch (const ConfigError& e) {
-      return e.field();
-    }
-    return std::string("(accepted)");
-  };
+  auto field_of_error = [](const json& d) { return test::rejected_field_of([&] { diagnosis_case(d); }); };
   CHECK(field_of_error({{"effects", {"compacted_layer", "teleportation"}}}) == "diagnosis.effects[1]");
   CHECK(field_of_error({{"alpha", 2.0}}) == "diagnosis.alpha");
   CHECK(field_of_error({{"confrim", 2}}) == "diagnosis.confrim");
@@ -215,9 +209,7 @@ TEST_CASE("conedem diagnose: report.json with the interface names, the run store
   fs::remove_all(dir);
   fs::create_directories(dir);
   const std::string d = dir.string();
-  auto run_cli = [](const std::string& args, const std::string& log) {
-    return WEXITSTATUS(std::system((std::string(CONEDEM_BINARY) + " " + args + " >" + log + " 2>&1").c_str()));
-  };
+  using test::run_cli;
   json config = scenario_to_json(diagnosis_case());
   write_text_file(d + "/case.json", config.dump());
   const MeasuredProfile field =

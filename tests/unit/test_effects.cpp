@@ -14,18 +14,14 @@
 #include "solver/scenario.hpp"
 #include "solver/walls.hpp"
 #include "solver/world.hpp"
+#include "test_util.hpp"
 
 using namespace conedem;
 
 namespace {
 
 std::string rejected_field(const json& j) {
-  try {
-    scenario_from_json(j);
-  } catch (const ConfigError& e) {
-    return e.field();
-  }
-  return "(accepted)";
+  return test::rejected_field_of([&] { scenario_from_json(j); });
 }
 
 }  // namespace

@@ -5,6 +5,7 @@
 #include <unistd.h>
 
 #include "optimizer/sweep_job.hpp"
+#include "test_util.hpp"
 #include "solver/output.hpp"
 #include "solver/penetration.hpp"
 #include "solver/sample.hpp"
@@ -16,12 +17,7 @@ namespace {
 constexpr double kPi = 3.14159265358979323846;
 
 std::string rejected_field(const Scenario& s) {
-  try {
-    validate_penetration(s);
-  } catch (const ConfigError& e) {
-    return e.field();
-  }
-  return "(accepted)";
+  return test::rejected_field_of([&] { validate_penetration(s); });
 }
 
 }  // namespace

@@ -2,6 +2,7 @@
 #include <catch2/catch.hpp>
 #include <cmath>
 
+#include "test_util.hpp"
 #include "solver/analysis.hpp"
 #include "solver/shear.hpp"
 
@@ -10,12 +11,7 @@ using namespace conedem;
 namespace {
 
 std::string rejected_field(const Scenario& s) {
-  try {
-    validate_shear(s);
-  } catch (const ConfigError& e) {
-    return e.field();
-  }
-  return "(accepted)";
+  return test::rejected_field_of([&] { validate_shear(s); });
 }
 
 }  // namespace

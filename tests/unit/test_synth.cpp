@@ -13,24 +13,17 @@
 #include "optimizer/measured_profile.hpp"
 #include "optimizer/synth.hpp"
 #include "solver/output.hpp"
+#include "test_util.hpp"
 
 using namespace conedem;
 namespace fs = std::filesystem;
 
 namespace {
 
-int run_cli(const std::string& args, const std::string& log) {
-  const std::string cmd = std::string(CONEDEM_BINARY) + " " + args + " >" + log + " 2>&1";
-  return WEXITSTATUS(std::system(cmd.c_str()));
-}
+using test::run_cli;
 
 std::string rejected_field(const std::string& effect, const std::vector<std::pair<std::string, double>>& settings) {
-  try {
-    with_effect(Scenario{}, effect, settings);
-  } catch (const ConfigError& e) {
-    return e.field();
-  }
-  return "(accepted)";
+  return test::rejected_field_of([&] { with_effect(Scenario{}, effect, settings); });
 }
 
 }  // namespace
