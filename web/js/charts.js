@@ -62,6 +62,7 @@ function alignOnDepth(seriesList) {
  *   simulated: [{depth_m, ci_mpa, label}]              lines (binned simulated profiles)
  *   samples:   {depth_m, ci_mpa, label}                raw simulated samples, points only
  *   trend:     {depth_m, ci_mpa, label}                OLS trend line, dashed
+ *   shade:     [{top_m, bottom_m, color}]              depth intervals shaded across the plot
  *   height:    pixels (default 420)
  * }
  */
@@ -108,6 +109,19 @@ export function ciDepthChart(el, options) {
     legend: { live: true },
     cursor: { drag: { x: false, y: false } },
   };
+  if (options.shade && options.shade.length) {
+    // Bands across the plot between two depths (the depth scale is the vertical one).
+    opts.hooks = { drawClear: [(u) => {
+      const ctx = u.ctx;
+      ctx.save();
+      for (const band of options.shade) {
+        const y0 = u.valToPos(band.top_m, "x", true), y1 = u.valToPos(band.bottom_m, "x", true);
+        ctx.fillStyle = band.color || "rgba(210,86,30,0.12)";
+        ctx.fillRect(u.bbox.left, Math.min(y0, y1), u.bbox.width, Math.max(2, Math.abs(y1 - y0)));
+      }
+      ctx.restore();
+    }] };
+  }
   el.innerHTML = "";
   return followWidth(el, new uPlot(opts, data, el), height);
 }

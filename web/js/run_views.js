@@ -12,7 +12,7 @@
 //                Mohr-Coulomb line, c and phi (/curves, result)
 //   sweep:       CI trend against area ratio per shape and height, the model table (/curves)
 //   diagnosis:   the field against the calibrated model and the confirmed candidates, flagged
-//                depths marked, the gap test, the flagged intervals and the candidate table (result)
+//                intervals shaded, the gap test, the flagged intervals and the candidate table (result)
 import { api } from "./api.js";
 import { ciDepthChart, historyChart, xyChart } from "./charts.js";
 import { fmtNumber, h } from "./dom.js";
@@ -269,14 +269,11 @@ async function diagnosisView(container, job, ctx) {
   const simulated = [{ depth_m: depth, ci_mpa: p.map((row) => row.sim_mpa), label: "calibrated base model" }];
   for (const c of r.candidates)
     if (c.confirmed && c.simulated_mpa) simulated.push({ depth_m: depth, ci_mpa: c.simulated_mpa, label: "with " + c.effect });
-  // Flagged depths as a marker series at the field value: the intervals the test found.
-  const flaggedDepth = [], flaggedCi = [];
-  p.forEach((row) => {
-    if (r.flagged_intervals.some((f) => row.depth_m >= f.top_m - 1e-9 && row.depth_m <= f.bottom_m + 1e-9)) {
-      flaggedDepth.push(row.depth_m);
-      flaggedCi.push(row.field_mpa);
-    }
-  });
+  // The flagged intervals shaded, half a depth step beyond their end depths (red: the field
+  // below the model, blue: above).
+  const step = depth.length > 1 ? depth[1] - depth[0] : 0.01;
+  const shade = r.flagged_intervals.map((f) => ({ top_m: f.top_m - step / 2, bottom_m: f.bottom_m + step / 2,
+    color: f.sign > 0 ? "rgba(31,111,178,0.12)" : "rgba(210,86,30,0.14)" }));
   container.replaceChildren(
     h("p", { id: "diagnosis-verdict", class: "verdict" }, "Verdict: " + verdictText),
     h("p", { class: "muted" }, `gap test: whitened chi-square ${fmtNumber(g.q_whitened)} on ${g.dof} degrees of freedom, ` +
@@ -300,7 +297,7 @@ async function diagnosisView(container, job, ctx) {
   ctx.track(ciDepthChart(chart, {
     measured: { depth_m: depth, ci_mpa: p.map((row) => row.field_mpa), sd_mpa: p.map((row) => row.field_sd_mpa), label: "measured mean" },
     simulated,
-    samples: flaggedDepth.length ? { depth_m: flaggedDepth, ci_mpa: flaggedCi, label: "flagged depths" } : undefined,
+    shade,
   }));
 }
 
