@@ -563,6 +563,11 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
     full.max_evals = dspec.confirm_max_evals;
     full.replicates = 0;
     full.replicate_seeds.clear();
+    // The refit weighs depths as the diagnosis does (sd floored absolutely, not by a fraction of
+    // the field value), so that its optimum is the diagnosis metric's, up to the simulated spread.
+    full.objective.kind = ObjectiveKind::weighted;
+    full.objective.profile = ProfileSource::binned;
+    full.objective.sd_floor_fraction = 0.0;
     Scenario sc = placed;
     sc.extra["calibration"] = calibration_spec_to_json(full);
     const json refit = calibrate(sc, "base + " + e);
