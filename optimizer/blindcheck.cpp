@@ -23,6 +23,8 @@ SimulateFn surrogate_penetration() {
       if (e.compacted_layer.enabled) ci += 0.4 * (bond_strength_factor(e, z) - 1.0);
       if (e.strength_gradient.enabled) ci += 20.0 * e.strength_gradient.per_m * z * z;
       if (e.tool_interface.enabled) ci *= 1.0 + e.tool_interface.friction - 0.3 + e.tool_interface.adhesion_kpa / 100.0;
+      // Suction: a cohesion that the failed soil keeps, growing with depth below the cone.
+      if (e.moisture_suction.enabled) ci += 0.002 * e.moisture_suction.suction_kpa * std::sqrt(z / 0.1);
       ci += 0.004 * std::sin(1000.0 * z + 0.7 * static_cast<double>(s.seed));
       p.depth_m.push_back(z);
       p.ci_mpa.push_back(ci);
@@ -44,6 +46,7 @@ std::vector<std::pair<std::string, double>> draw_settings(const std::string& eff
     return {{"top_depth_m", top}, {"thickness_m", thickness}, {"factor", rng.uniform(1.8, 4.0)}, {"edge_m", 0.005}};
   }
   if (effect == "strength_gradient") return {{"per_m", rng.uniform(8.0, 30.0)}};
+  if (effect == "moisture_suction") return {{"suction_kpa", rng.uniform(30.0, 150.0)}};
   return {{"friction", rng.uniform(0.6, 1.0)}, {"adhesion_kpa", rng.uniform(0.0, 30.0)}};
 }
 
@@ -51,6 +54,7 @@ std::string main_key(const std::string& effect) {
   if (effect == "rolling_resistance") return "coefficient";
   if (effect == "compacted_layer") return "factor";
   if (effect == "strength_gradient") return "per_m";
+  if (effect == "moisture_suction") return "suction_kpa";
   return "friction";
 }
 

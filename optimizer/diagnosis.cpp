@@ -237,6 +237,7 @@ MainParameter main_parameter(const std::string& effect, const Scenario& s) {
   if (effect == "rolling_resistance") return {"coefficient", 0.0, 0.15};
   if (effect == "compacted_layer") return {"factor", 1.0, 1.0};
   if (effect == "strength_gradient") return {"per_m", 0.0, 10.0};
+  if (effect == "moisture_suction") return {"suction_kpa", 0.0, 30.0};
   return {"friction", std::min(1.0, s.penetration.tool_friction), 0.3};  // tool_interface
 }
 

@@ -25,6 +25,11 @@ const std::vector<EffectInfo>& effect_catalogue() {
        "overburden and consolidation: bond strength rising with depth",
        "CI slope steeper than the base model's, the misfit growing linearly with depth",
        {{"per_m", -5.0, 30.0, "1/m", "relative strength increase per metre of depth"}}},
+      {"moisture_suction",
+       "moisture: capillary suction holds grains together, also after their cement has broken",
+       "CI higher where bonds have broken around the cone, growing with depth as more of the "
+       "profile is failed soil; the cohesion of a moist soil without its cementation",
+       {{"suction_kpa", 0.0, 200.0, "kPa", "matric suction s (pull s pi R*^2 per contact)"}}},
       {"tool_interface",
        "soil-metal friction and adhesion on the cone and the shaft",
        "CI higher by a near-constant fraction from the depth where the cone is embedded (13.8 mm) on",
@@ -54,6 +59,7 @@ std::vector<std::string> EffectsConfig::enabled() const {
   if (compacted_layer.enabled) names.push_back("compacted_layer");
   if (strength_gradient.enabled) names.push_back("strength_gradient");
   if (tool_interface.enabled) names.push_back("tool_interface");
+  if (moisture_suction.enabled) names.push_back("moisture_suction");
   return names;
 }
 
@@ -74,6 +80,10 @@ double* effect_field(EffectsConfig& e, const std::string& name, const std::strin
   if (name == "strength_gradient") {
     *enabled = &e.strength_gradient.enabled;
     return &e.strength_gradient.per_m;
+  }
+  if (name == "moisture_suction") {
+    *enabled = &e.moisture_suction.enabled;
+    return &e.moisture_suction.suction_kpa;
   }
   *enabled = &e.tool_interface.enabled;
   return key == "friction" ? &e.tool_interface.friction : &e.tool_interface.adhesion_kpa;

@@ -10,6 +10,8 @@
 //                       edges of width edge_m;
 //   strength_gradient   consolidation with depth: bond strengths times max(0.05, 1 + per_m z),
 //                       z the depth below the surface;
+//   moisture_suction    matric suction: a cohesive pull s pi R*^2 between touching particles,
+//                       bonded or not, so it survives bond breakage (a liquid bridge);
 //   tool_interface      soil-metal friction and adhesion on the cone and the shaft: friction
 //                       coefficient mu_t and adhesion c_a (interface shear strength
 //                       tau = c_a + sigma tan(delta): a contact's slip limit mu_t Fn + c_a 2 pi R delta).
@@ -60,6 +62,11 @@ struct StrengthGradientEffect {
   double per_m = 10.0;  // 1/m: +10 % per centimetre of depth
 };
 
+struct MoistureSuctionEffect {
+  bool enabled = false;
+  double suction_kpa = 20.0;  // matric suction s
+};
+
 struct ToolInterfaceEffect {
   bool enabled = false;
   double friction = 0.5;     // mu_t, replaces penetration.tool_friction
@@ -71,6 +78,7 @@ struct EffectsConfig {
   CompactedLayerEffect compacted_layer;
   StrengthGradientEffect strength_gradient;
   ToolInterfaceEffect tool_interface;
+  MoistureSuctionEffect moisture_suction;
 
   // Names of the enabled effects, in catalogue order.
   std::vector<std::string> enabled() const;

@@ -70,6 +70,7 @@ PenetrationRun push_cone(World& w, const Scenario& s, double surface_m, std::ato
   // calibration or a diagnosis compares effects on the same settled sample.
   w.materials[kSoilMaterial].rolling_friction =
       s.effects.rolling_resistance.enabled ? s.effects.rolling_resistance.coefficient : 0.0;
+  w.materials[kSoilMaterial].suction_pa = s.effects.moisture_suction.enabled ? 1e3 * s.effects.moisture_suction.suction_kpa : 0.0;
   w.invalidate();
   const Vec3 apex(0.0, 0.0, surface_m);
   const double shaft_len = pc.depth_m + 0.05;

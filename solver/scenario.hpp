@@ -295,6 +295,10 @@ void describe(V& v, Scenario& s) {
       c.field("friction", x.tool_interface.friction, range("tool_interface", "friction"));
       c.field("adhesion_kpa", x.tool_interface.adhesion_kpa, range("tool_interface", "adhesion_kpa"));
     });
+    e.section("moisture_suction", [&](auto& c) {
+      c.field("enabled", x.moisture_suction.enabled);
+      c.field("suction_kpa", x.moisture_suction.suction_kpa, range("moisture_suction", "suction_kpa"));
+    });
   });
   v.section("output", [&](auto& c) {
     c.field("vtu", s.output.vtu);

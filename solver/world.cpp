@@ -196,9 +196,10 @@ void World::refresh_props() {
                                           : std::min(materials[a].friction, materials[b].friction);
       pp.mu_roll = std::min(materials[a].rolling_friction, materials[b].rolling_friction);
       pp.adhesion_pa = std::max(materials[a].adhesion_pa, materials[b].adhesion_pa);
+      pp.suction_pa = std::min(materials[a].suction_pa, materials[b].suction_pa);
     }
-  rolling_ = false;
-  for (const PairProps& pp : pair_props_) rolling_ = rolling_ || pp.mu_roll > 0.0;
+  extras_ = false;
+  for (const PairProps& pp : pair_props_) extras_ = extras_ || pp.mu_roll > 0.0 || pp.suction_pa > 0.0;
 }
 
 void World::check_cancel() const {
@@ -428,7 +429,7 @@ struct Sink {
 
 }  // namespace
 
-template <bool kNormalDash, bool kShearDash, bool kRolling>
+template <bool kNormalDash, bool kShearDash, bool kExtras>
 void World::sweep_partition(int t) {
   const PartitionPlan& pl = parts_[t];
   PartitionScratch& sc = scratch_[t];
@@ -529,29 +530,32 @@ void World::sweep_partition(int t) {
         shear[k] = Vec3(pb.sx[q], pb.sy[q], pb.sz[q]);
         const Vec3 f(pb.fx[q], pb.fy[q], pb.fz[q]);
         Vec3 ti(pb.tix[q], pb.tiy[q], pb.tiz[q]), tj(pb.tjx[q], pb.tjy[q], pb.tjz[q]);
-        if constexpr (kRolling) {
+        Vec3 fj = f;
+        if constexpr (kExtras) {
+          const PairProps& pp = pair_props_[material[i] * n_materials_ + material[j]];
+          const Vec3 n(pb.dx[q], pb.dy[q], pb.dz[q]);
+          const double r_eff = pb.ri[q] * pb.rj[q] / (pb.ri[q] + pb.rj[q]);
           // Rolling part (constant torque): mu_r R* |Fn| against the relative rolling
           // (w_i - w_j in the contact plane), capped at what stops that rolling in one step,
           // so the torque never reverses it (no chatter about zero).
-          const double mu_r = pair_props_[material[i] * n_materials_ + material[j]].mu_roll;
-          if (mu_r > 0.0) {
-            const Vec3 n(pb.dx[q], pb.dy[q], pb.dz[q]);
+          if (pp.mu_roll > 0.0) {
             Vec3 w = angvel[i] - angvel[j];
             w -= w.dot(n) * n;
             const double wn = w.norm();
             if (wn > 0.0) {
-              const double r_eff = pb.ri[q] * pb.rj[q] / (pb.ri[q] + pb.rj[q]);
               const double inv_i = p.inv_inertia[i] + p.inv_inertia[j];
               const double cap = inv_i > 0.0 ? wn / (inv_i * dt) : 0.0;
-              const Vec3 mr = (std::min(mu_r * r_eff * std::abs(pb.fn[q]), cap) / wn) * w;
+              const Vec3 mr = (std::min(pp.mu_roll * r_eff * std::abs(pb.fn[q]), cap) / wn) * w;
               ti += mr;  // torque[i] -= ti: -mr on i
               tj += mr;  // +mr on j
             }
           }
+          // Suction part: a pull s pi R*^2 between the touching pair (on j towards i).
+          if (pp.suction_pa > 0.0) fj -= (pp.suction_pa * M_PI * r_eff * r_eff) * n;
         }
-        force[i] -= f;
+        force[i] -= fj;
         torque[i] -= ti;
-        sink.add(j, f, tj);
+        sink.add(j, fj, tj);
       }
     }
 
@@ -667,7 +671,7 @@ void World::integrate_range(int t, int32_t i0, int32_t i1, bool add_spill) {
   scratch_[t].max_disp2 = max_d2;
 }
 
-template <bool kNormalDash, bool kShearDash, bool kRolling>
+template <bool kNormalDash, bool kShearDash, bool kExtras>
 void World::run_sweep() {
   const int T = static_cast<int>(parts_.size());
   auto deferred = [&](int t) {
@@ -697,7 +701,7 @@ void World::run_sweep() {
         for (int t = tid; t < T; t += nth) bond_chunk(t);
 #pragma omp barrier
       }
-      for (int t = tid; t < T; t += nth) sweep_partition<kNormalDash, kShearDash, kRolling>(t);
+      for (int t = tid; t < T; t += nth) sweep_partition<kNormalDash, kShearDash, kExtras>(t);
 #pragma omp barrier
       for (int t = tid; t < T; t += nth) deferred(t);
     }
@@ -706,7 +710,7 @@ void World::run_sweep() {
 #endif
   if (nb)
     for (int t = 0; t < T; ++t) bond_chunk(t);
-  for (int t = 0; t < T; ++t) sweep_partition<kNormalDash, kShearDash, kRolling>(t);
+  for (int t = 0; t < T; ++t) sweep_partition<kNormalDash, kShearDash, kExtras>(t);
   for (int t = 0; t < T; ++t) deferred(t);
 }
 
@@ -715,7 +719,7 @@ void World::force_sweep() {
   const bool normal_dash = params.damping_normal_ratio > 0.0 || params.dashpot_normal_pp_n_s_m > 0.0 ||
                            params.dashpot_normal_pw_n_s_m > 0.0;
   const bool shear_dash = params.damping_shear_ratio > 0.0;
-  if (rolling_) {
+  if (extras_) {
     if (normal_dash) {
       if (shear_dash) run_sweep<true, true, true>();
       else run_sweep<true, false, true>();
@@ -1095,8 +1099,10 @@ void World::sort_spatially() {
 
 namespace {
 
-// Version 3 added the per-bond strength scale; version 2 files load with a scale of 1.
-constexpr char kMagic[8] = {'C', 'D', 'E', 'M', 'C', 'K', 'P', '3'};
+// Version 3 added the per-bond strength scale and the material adhesion and own-friction flag,
+// version 4 the material suction; older files load with the defaults.
+constexpr char kMagic[8] = {'C', 'D', 'E', 'M', 'C', 'K', 'P', '4'};
+constexpr char kMagicV3[8] = {'C', 'D', 'E', 'M', 'C', 'K', 'P', '3'};
 constexpr char kMagicV2[8] = {'C', 'D', 'E', 'M', 'C', 'K', 'P', '2'};
 constexpr char kExtraTag[8] = {'C', 'D', 'E', 'M', 'X', 'T', 'R', '1'};
 
@@ -1166,7 +1172,7 @@ void wall_fields(A& a, W& w) {
 }
 
 template <class A, class M>
-void material_fields(A& a, M& m, bool with_adhesion = true) {
+void material_fields(A& a, M& m, bool with_adhesion = true, bool with_suction = true) {
   a.str(m.name);
   a.pod(m.kn_n_m);
   a.pod(m.ks_n_m);
@@ -1176,6 +1182,7 @@ void material_fields(A& a, M& m, bool with_adhesion = true) {
     a.pod(m.adhesion_pa);
     a.pod(m.own_friction);
   }
+  if (with_suction) a.pod(m.suction_pa);  // since version 4
 }
 
 }  // namespace
@@ -1248,9 +1255,10 @@ void World::save(std::ostream& out) const {
 void World::load(std::istream& in) {
   char magic[8];
   in.read(magic, sizeof magic);
-  if (!in || (std::memcmp(magic, kMagic, sizeof magic) != 0 && std::memcmp(magic, kMagicV2, sizeof magic) != 0))
+  const bool version2 = in && std::memcmp(magic, kMagicV2, sizeof magic) == 0;
+  const bool version3 = in && std::memcmp(magic, kMagicV3, sizeof magic) == 0;
+  if (!in || (std::memcmp(magic, kMagic, sizeof magic) != 0 && !version2 && !version3))
     throw std::runtime_error("checkpoint: not a ConeDEM checkpoint");
-  const bool version2 = std::memcmp(magic, kMagicV2, sizeof magic) == 0;
   Reader r{in};
   r.pod(time_s);
   r.pod(step_index);
@@ -1277,7 +1285,7 @@ void World::load(std::istream& in) {
   r.pod(nm);
   if (nm > 65535) throw std::runtime_error("checkpoint: corrupt material count");
   materials.assign(nm, Material{});
-  for (auto& m : materials) material_fields(r, m, !version2);
+  for (auto& m : materials) material_fields(r, m, !version2, !version2 && !version3);
   uint64_t nw = 0;
   r.pod(nw);
   if (nw > 65535) throw std::runtime_error("checkpoint: corrupt wall count");

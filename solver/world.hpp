@@ -51,10 +51,13 @@ struct Material {
   // A surface whose friction is that of the interface itself (the penetrometer's soil-metal
   // friction), not the smaller of the two materials' as between soil bodies.
   bool own_friction = false;
+  // Matric suction s (Pa) between touching particles of this material: a cohesive pull
+  // s pi R*^2 along the contact normal that needs no bond (a liquid bridge; docs/diagnosis.md).
+  double suction_pa = 0.0;
 };
 
 struct PairProps {
-  double kn = 0.0, ks = 0.0, mu = 0.0, mu_roll = 0.0, adhesion_pa = 0.0;
+  double kn = 0.0, ks = 0.0, mu = 0.0, mu_roll = 0.0, adhesion_pa = 0.0, suction_pa = 0.0;
 };
 
 // Candidate particle pairs (from the neighbour list) with their contact history. Stored
@@ -196,9 +199,9 @@ class World {
     std::vector<int> wall_contacts;
     double max_disp2 = 0.0;
   };
-  template <bool kNormalDash, bool kShearDash, bool kRolling>
+  template <bool kNormalDash, bool kShearDash, bool kExtras>
   void run_sweep();
-  template <bool kNormalDash, bool kShearDash, bool kRolling>
+  template <bool kNormalDash, bool kShearDash, bool kExtras>
   void sweep_partition(int t);
   // One bond's law: false when it is broken (now or before). Force on j f_j (on i: -f_j), torques.
   bool bond_one(size_t k, Vec3& f_j, Vec3& t_i, Vec3& t_j);
@@ -219,7 +222,7 @@ class World {
   int rebuilds_since_sort_ = 0;
   std::vector<PairProps> pair_props_;
   size_t n_materials_ = 0;
-  bool rolling_ = false;  // some particle pair has rolling resistance: the rolling part runs
+  bool extras_ = false;  // some particle pair has rolling resistance or suction: those parts run
   bool uniform_material_ = false;  // every particle has one material: the batches hold its props
   // Derived from the lists (rebuilt with them, never saved).
   bool need_plan_ = true;

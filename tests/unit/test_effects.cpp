@@ -122,6 +122,39 @@ TEST_CASE("rolling resistance: a pressed pair's relative rolling stops at the ra
   CHECK(w.p.angvel[0].x() == Approx(l0 / (i1 + i2)).epsilon(1e-6));
 }
 
+TEST_CASE("suction pulls a touching pair to the overlap s pi R*^2 / k", "[effects][analytic]") {
+  // Two free spheres just touching, no gravity: the suction pull s pi R*^2 is balanced by the
+  // series contact spring kn / 2 at the overlap delta = s pi R*^2 / (kn / 2). Local damping
+  // brings them to rest there; the pull is internal, so the centre of mass does not move.
+  const double kn = 2e6, r1 = 0.003, r2 = 0.0045, rho = 2500, s = 1e5;
+  World w;
+  w.params.gravity = Vec3::Zero();
+  w.params.local_damping = 0.7;
+  w.params.dt_auto = false;
+  w.params.dt_fixed_s = 2e-7;
+  w.params.skin_m = 1e-4;
+  Material soil{"ball", kn, kn, 0.5, 0.0};
+  soil.suction_pa = s;
+  w.add_material(soil);
+  w.add_particle(Vec3(0, 0, 0), r1, rho, 0);
+  w.add_particle(Vec3(0, 0, r1 + r2 - 1e-9), r2, rho, 0);
+  const double m1 = w.p.mass[0], m2 = w.p.mass[1];
+  const double com0 = m2 * w.p.pos[1].z() / (m1 + m2);
+  w.run(200000);
+  const double r_star = r1 * r2 / (r1 + r2);
+  const double overlap = r1 + r2 - (w.p.pos[1] - w.p.pos[0]).norm();
+  CHECK(overlap == Approx(s * M_PI * r_star * r_star / (kn / 2)).epsilon(1e-3));
+  CHECK((m1 * w.p.pos[0].z() + m2 * w.p.pos[1].z()) / (m1 + m2) == Approx(com0).margin(1e-12));
+  // Apart (not touching), no pull: a pair 1 mm apart stays where it is.
+  World far;
+  far.params = w.params;
+  far.add_material(soil);
+  far.add_particle(Vec3(0, 0, 0), r1, rho, 0);
+  far.add_particle(Vec3(0, 0, r1 + r2 + 1e-3), r2, rho, 0);
+  far.run(1000);
+  CHECK(far.p.vel[0].norm() == 0.0);
+}
+
 TEST_CASE("tool adhesion raises a wall contact's slip limit by c_a 2 pi R delta", "[effects][analytic]") {
   // A sphere pressed into a plane by F and pulled sideways by a force between the plain
   // Coulomb limit mu F and the adhesive limit mu F + c_a 2 pi R delta: it slides without
@@ -211,5 +244,11 @@ TEST_CASE("each effect changes a small penetration run in its documented directi
   rolling.effects.rolling_resistance = {true, 0.5};
   const PenetrationOutcome rough = run(rolling);
   CHECK(mean_binned(rough, 0.015, 0.03) > 1.1 * mean_binned(plain, 0.015, 0.03));
+
+  // Moisture suction: the failed soil keeps a cohesion, the cone meets more resistance.
+  Scenario moist = base;
+  moist.effects.moisture_suction = {true, 200.0};
+  const PenetrationOutcome wet = run(moist);
+  CHECK(mean_binned(wet, 0.015, 0.03) > 1.1 * mean_binned(plain, 0.015, 0.03));
   fs::remove_all(cache);
 }
