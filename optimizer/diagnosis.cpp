@@ -334,10 +334,6 @@ double held_out_error(const Eigen::VectorXd& r, const Eigen::MatrixXd& jb, const
   return count ? sum / count : std::nan("");
 }
 
-double mare_of(const std::vector<double>& sim, const std::vector<double>& field) {
-  return mean_abs_relative_error_pct(sim, field);
-}
-
 }  // namespace
 
 json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunContext& ctx,
@@ -438,8 +434,9 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
   Scenario placed = place(layer_top - 0.5 * dz, layer_bottom + 0.5 * dz);
   CalibrationEvaluator base_eval(s, base_spec, data, cache, callbacks.simulate, nullptr, ctx.cancel);
   base_eval.prepare(base_spec.seeds);
-  const EvaluationResult at_best = base_eval.evaluate(best_values, base_spec.seeds);
-  std::vector<double> sim_best = at_best.profile.ci_mpa;
+  // The calibrated profile itself is the finite differences' reference: the same parameters on
+  // the same packings give the same profile, so it is not simulated again.
+  const std::vector<double>& sim_best = sim0;
   Eigen::MatrixXd jb(static_cast<Eigen::Index>(n), static_cast<Eigen::Index>(p_base));
   for (int j = 0; j < p_base; ++j) {
     const ParameterSpec& p = base_spec.parameters[static_cast<size_t>(j)];
@@ -528,7 +525,7 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
   for (size_t k = 0; k < order.size(); ++k) order[k] = k;
   std::sort(order.begin(), order.end(), [&](size_t a, size_t b) { return screened[a].q_lin < screened[b].q_lin; });
   const double rms0 = std::sqrt(gap.q_white / n);
-  const double mare0 = mare_of(sim0, field);
+  const double mare0 = mean_abs_relative_error_pct(sim0, field);
   for (size_t rank = 0; rank < order.size(); ++rank) {
     const size_t c = order[rank];
     json& cand = candidates[c];
@@ -588,7 +585,7 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
     cand["gap_before_rms_z"] = rms0;
     cand["gap_after_rms_z"] = rms1;
     cand["mare_before_pct"] = mare0;
-    cand["mare_after_pct"] = mare_of(sim1, field);
+    cand["mare_after_pct"] = mean_abs_relative_error_pct(sim1, field);
     cand["shrink_pct"] = 100.0 * (1.0 - rms1 / rms0);
     const double above_noise = gap.q_white - gap.dof;
     cand["explained_fraction"] = above_noise > 0 ? std::clamp((gap.q_white - q1) / above_noise, 0.0, 1.0) : 0.0;

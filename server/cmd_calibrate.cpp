@@ -13,6 +13,7 @@
 #include "db/store.hpp"
 #include "optimizer/calibration.hpp"
 #include "optimizer/measured_profile.hpp"
+#include "server/cli_data.hpp"
 #include "server/cli_util.hpp"
 #include "server/commands.hpp"
 #include "solver/output.hpp"
@@ -34,14 +35,6 @@ std::string host_name() {
 bool process_alive(long long pid) {
   if (pid <= 0) return false;
   return kill(static_cast<pid_t>(pid), 0) == 0 || errno == EPERM;
-}
-
-json read_json_file(const std::string& path) {
-  try {
-    return json::parse(read_text_file(path));
-  } catch (const json::parse_error& e) {
-    throw ConfigError("(file " + path + ")", std::string("malformed JSON: ") + e.what());
-  }
 }
 
 std::int64_t parse_id(const std::string& text, const char* what) {
@@ -100,6 +93,25 @@ void print_evaluation(const EvaluationRecord& r) {
 }
 
 }  // namespace
+
+json read_json_file(const std::string& path) {
+  try {
+    return json::parse(read_text_file(path));
+  } catch (const json::parse_error& e) {
+    throw ConfigError("(file " + path + ")", std::string("malformed JSON: ") + e.what());
+  }
+}
+
+DatasetRecord add_dataset_file(RunStore& store, const std::string& path, const MeasuredProfile& data) {
+  NewDataset ds;
+  ds.name = std::filesystem::path(path).filename().string();
+  ds.format = data.format.empty() ? "csv" : data.format;
+  const std::string raw = read_text_file(path);
+  ds.raw = Blob(raw.begin(), raw.end());
+  ds.profile = profile_to_json(data);
+  ds.metadata = data.metadata;
+  return store.add_dataset(ds);
+}
 
 int cmd_calibrate(int argc, char** argv) {
   Args args(argc, argv, 2, {"config", "data", "data-format", "db", "out", "cache", "resume"}, {"quiet", "force"});
@@ -164,14 +176,7 @@ int cmd_calibrate(int argc, char** argv) {
       throw;
     }
   } else {
-    NewDataset ds;
-    ds.name = std::filesystem::path(args.get("data")).filename().string();
-    ds.format = data.format.empty() ? "csv" : data.format;
-    const std::string raw = read_text_file(args.get("data"));
-    ds.raw = Blob(raw.begin(), raw.end());
-    ds.profile = profile_to_json(data);
-    ds.metadata = data.metadata;
-    const DatasetRecord rec = store.add_dataset(ds);
+    const DatasetRecord rec = add_dataset_file(store, args.get("data"), data);
     NewRun nr;
     nr.type = RunType::calibration;
     nr.dataset_id = rec.id;

@@ -6,6 +6,7 @@
 #include "db/store.hpp"
 #include "optimizer/blindcheck.hpp"
 #include "optimizer/diagnosis.hpp"
+#include "server/cli_data.hpp"
 #include "server/cli_util.hpp"
 #include "server/commands.hpp"
 #include "solver/output.hpp"
@@ -14,14 +15,6 @@
 namespace conedem::cli {
 
 namespace {
-
-json read_config(const std::string& path) {
-  try {
-    return json::parse(read_text_file(path));
-  } catch (const json::parse_error& e) {
-    throw ConfigError("(file " + path + ")", std::string("malformed JSON: ") + e.what());
-  }
-}
 
 // One line per candidate and the verdict, for the terminal.
 void print_report(const json& r) {
@@ -59,7 +52,7 @@ int cmd_diagnose(int argc, char** argv) {
         "'conedem blindcheck' (a check of the statistics, not of the soil). See docs/diagnosis.md.\n");
     return 0;
   }
-  const Scenario s = diagnosis_scenario_from_json(read_config(args.require("config")));
+  const Scenario s = diagnosis_scenario_from_json(read_json_file(args.require("config")));
   validate_penetration(s);
   const std::string data_path = args.require("data");
   std::optional<ProfileFormat> fmt;
@@ -78,14 +71,7 @@ int cmd_diagnose(int argc, char** argv) {
     throw UsageError("output folder " + out + " already holds a diagnosis (report.json); choose another --out");
   const std::string db_path = args.require("db");
   RunStore store(db_path);
-  NewDataset ds;
-  ds.name = std::filesystem::path(data_path).filename().string();
-  ds.format = data.format.empty() ? "csv" : data.format;
-  const std::string raw = read_text_file(data_path);
-  ds.raw = Blob(raw.begin(), raw.end());
-  ds.profile = profile_to_json(data);
-  ds.metadata = data.metadata;
-  const DatasetRecord rec = store.add_dataset(ds);
+  const DatasetRecord rec = add_dataset_file(store, data_path, data);
   RunRecord run = store.create_run(NewRun{RunType::diagnosis, rec.id, scenario_to_json(s), CONEDEM_VERSION});
   run = store.update_status(run.id, RunStatus::running, "diagnosing");
   const bool quiet = args.has("quiet");
@@ -132,7 +118,7 @@ int cmd_blindcheck(int argc, char** argv) {
   }
   json config;
   if (args.has("config")) {
-    config = read_config(args.get("config"));
+    config = read_json_file(args.get("config"));
   } else {
     config = json::parse(R"({
       "container": {"side_m": 0.06, "height_m": 0.08},

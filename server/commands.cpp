@@ -6,6 +6,7 @@
 #include <iostream>
 #include <map>
 
+#include "server/cli_data.hpp"
 #include "server/cli_util.hpp"
 #include "server/http_serve.hpp"
 #include "solver/bench.hpp"
@@ -102,13 +103,7 @@ int run_printing_summary(const Args& args, const std::string& out, const std::fu
 // Reads and validates a scenario file; an absent path gives the defaults.
 Scenario load_scenario(const std::string& path) {
   if (path.empty()) return Scenario{};
-  json j;
-  try {
-    j = json::parse(read_text_file(path));
-  } catch (const json::parse_error& e) {
-    throw ConfigError("(file " + path + ")", std::string("malformed JSON: ") + e.what());
-  }
-  return scenario_from_json(j);
+  return scenario_from_json(read_json_file(path));
 }
 
 int cmd_settle(int argc, char** argv) {

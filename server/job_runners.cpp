@@ -3,8 +3,6 @@
 #include <algorithm>
 #include <cmath>
 #include <filesystem>
-#include <fstream>
-#include <sstream>
 
 #include "db/store.hpp"
 #include "optimizer/calibration.hpp"
@@ -13,6 +11,7 @@
 #include "optimizer/diagnosis.hpp"
 #include "optimizer/penetration_job.hpp"
 #include "optimizer/sweep_job.hpp"
+#include "server/csv_columns.hpp"
 #include "solver/penetration.hpp"
 #include "solver/runs.hpp"
 #include "solver/scenario.hpp"
@@ -21,6 +20,9 @@
 namespace conedem {
 
 namespace {
+
+// The stored config of the types whose config is a plain scenario: every default filled in.
+nlohmann::json resolved_scenario(const nlohmann::json& config) { return scenario_to_json(scenario_from_json(config)); }
 
 // Particles generated before trimming: the settle stage creates fill_factor times the
 // count expected below the model height, unless the count is given outright.
@@ -32,7 +34,7 @@ double generated_particles(const Scenario& s) {
 JobRunnerSpec settle_runner() {
   JobRunnerSpec spec;
   spec.validate = [](const nlohmann::json& config, bool) { scenario_from_json(config); };
-  spec.resolve = [](const nlohmann::json& config) { return scenario_to_json(scenario_from_json(config)); };
+  spec.resolve = resolved_scenario;
   spec.estimate_particles = [](const nlohmann::json& config) {
     return generated_particles(scenario_from_json(config));
   };
@@ -50,32 +52,15 @@ JobRunnerSpec settle_runner() {
 // The raw penetration samples of profile.csv (depth_m and ci_mpa), thinned to at most
 // max_points so a run page stays light however long the push was.
 nlohmann::json profile_samples(const std::string& path, size_t max_points = 3000) {
-  std::ifstream in(path);
-  std::vector<double> depth, ci;
-  std::string line;
-  int depth_col = -1, ci_col = -1;
-  while (std::getline(in, line)) {
-    std::vector<std::string> cells;
-    std::stringstream ss(line);
-    std::string cell;
-    while (std::getline(ss, cell, ',')) cells.push_back(cell);
-    if (depth_col < 0) {
-      for (size_t k = 0; k < cells.size(); ++k) {
-        if (cells[k] == "depth_m") depth_col = static_cast<int>(k);
-        if (cells[k] == "ci_mpa") ci_col = static_cast<int>(k);
-      }
-      if (depth_col < 0 || ci_col < 0) return nullptr;
-      continue;
-    }
-    if (static_cast<int>(cells.size()) <= std::max(depth_col, ci_col)) continue;
-    depth.push_back(std::strtod(cells[depth_col].c_str(), nullptr));
-    ci.push_back(std::strtod(cells[ci_col].c_str(), nullptr));
-  }
-  const size_t stride = std::max<size_t>(1, (depth.size() + max_points - 1) / max_points);
   nlohmann::json d = nlohmann::json::array(), c = nlohmann::json::array();
-  for (size_t k = 0; k < depth.size(); k += stride) {
-    d.push_back(depth[k]);
-    c.push_back(ci[k]);
+  if (!std::filesystem::is_regular_file(path)) return {{"depth_m", d}, {"ci_mpa", c}};
+  const nlohmann::json cols = csv_columns(path);
+  if (!cols.contains("depth_m") || !cols.contains("ci_mpa")) return nullptr;
+  const size_t n = cols["depth_m"].size();
+  const size_t stride = std::max<size_t>(1, (n + max_points - 1) / max_points);
+  for (size_t k = 0; k < n; k += stride) {
+    d.push_back(cols["depth_m"][k]);
+    c.push_back(cols["ci_mpa"][k]);
   }
   return {{"depth_m", d}, {"ci_mpa", c}};
 }
@@ -109,7 +94,7 @@ std::optional<MeasuredProfile> dataset_of(const JobInput& in) { return in.datase
 JobRunnerSpec penetration_runner() {
   JobRunnerSpec spec;
   spec.validate = [](const nlohmann::json& config, bool) { validate_penetration(scenario_from_json(config)); };
-  spec.resolve = [](const nlohmann::json& config) { return scenario_to_json(scenario_from_json(config)); };
+  spec.resolve = resolved_scenario;
   spec.estimate_particles = [](const nlohmann::json& config) {
     return generated_particles(scenario_from_json(config));
   };
@@ -129,7 +114,7 @@ JobRunnerSpec penetration_runner() {
 JobRunnerSpec shear_runner() {
   JobRunnerSpec spec;
   spec.validate = [](const nlohmann::json& config, bool) { validate_shear(scenario_from_json(config)); };
-  spec.resolve = [](const nlohmann::json& config) { return scenario_to_json(scenario_from_json(config)); };
+  spec.resolve = resolved_scenario;
   spec.estimate_particles = [](const nlohmann::json& config) {
     const Scenario s = scenario_from_json(config);
     // The specimen fills the shear box, not the container.
@@ -152,7 +137,7 @@ JobRunnerSpec shear_runner() {
 JobRunnerSpec sweep_runner() {
   JobRunnerSpec spec;
   spec.validate = [](const nlohmann::json& config, bool) { sweep_models(scenario_from_json(config)); };
-  spec.resolve = [](const nlohmann::json& config) { return scenario_to_json(scenario_from_json(config)); };
+  spec.resolve = resolved_scenario;
   // The cap applies to the largest model: the models run one per thread, each on its own.
   spec.estimate_particles = [](const nlohmann::json& config) {
     double largest = 0.0;
