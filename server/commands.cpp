@@ -1,5 +1,7 @@
 #include "server/commands.hpp"
 
+#include <algorithm>
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <functional>
@@ -187,7 +189,7 @@ int cmd_penetrate(int argc, char** argv) {
         "  --data PROFILE    measured profile (CSV depth_m,ci_mpa[,sd_mpa,n], JSON or Eijkelkamp export)\n"
         "  --data-format F   csv|json|eijkelkamp (default: detected)\n"
         "  --paper-rate      the paper's 0.01 m/s (the default) whatever the config says\n"
-        "  --fast            0.03 m/s: 3x fewer steps, CI 20-29 % high (docs/penetration.md, rate study)\n"
+        "  --fast            0.03 m/s: 3x fewer steps, CI 20-29 %% high (docs/penetration.md, rate study)\n"
         "  --cache DIR       settled-sample cache (reused when the packing inputs match)\n");
     return 0;
   }
@@ -217,31 +219,89 @@ int cmd_shear(int argc, char** argv) {
   return run_printing_summary(args, args.require("out"), [&](const RunContext& ctx) { return run_shear(s, ctx); });
 }
 
+// After R > 1 repeats: the median rate (one more JSON line with --json).
+void print_median_rate(const std::string& problem, std::vector<double> rates, bool as_json) {
+  if (rates.size() < 2) return;
+  std::sort(rates.begin(), rates.end());
+  const size_t m = rates.size();
+  const double median = m % 2 ? rates[m / 2] : 0.5 * (rates[m / 2 - 1] + rates[m / 2]);
+  if (as_json)
+    std::printf("%s\n", json{{"problem", problem}, {"repeats", m}, {"median_particle_steps_per_s", median},
+                             {"min_particle_steps_per_s", rates.front()}, {"max_particle_steps_per_s", rates.back()}}
+                             .dump()
+                             .c_str());
+  else
+    std::printf("%s: median of %zu repeats %.3g particle-steps/s (min %.3g, max %.3g)\n", problem.c_str(), m, median,
+                rates.front(), rates.back());
+}
+
 int cmd_bench(int argc, char** argv) {
-  Args args(argc, argv, 2, {"n", "steps", "threads", "dump", "repeat"}, {"json"});
+  Args args(argc, argv, 2, {"n", "steps", "threads", "dump", "repeat", "config", "cache"},
+            {"json", "fast", "paper-rate"});
   if (args.help() || args.positional().empty()) {
     std::printf(
-        "usage: conedem bench settle|dense [--n N] [--steps S] [--threads T] [--repeat R] [--json] [--dump FILE]\n\n"
-        "Runs a peer reference problem of the benchmark suite (same lattice and parameters as the\n"
-        "LAMMPS and LIGGGHTS decks) and prints particle-steps per second of the stepping loop and\n"
-        "the peak resident memory.\n"
-        "  --n N        particles (default 10000)\n"
-        "  --steps S    steps (default 1000)\n"
+        "usage: conedem bench settle|dense [--n N] [--steps S] [--threads T] [--repeat R] [--json] [--dump FILE]\n"
+        "       conedem bench penetrate [--config FILE] [--n N] [--steps S] [--threads T] [--repeat R]\n"
+        "                               [--fast|--paper-rate] [--cache DIR] [--json]\n\n"
+        "settle, dense: a peer reference problem of the benchmark suite (same lattice and parameters\n"
+        "as the LAMMPS and LIGGGHTS decks). penetrate: the bonded penetration model (default: the\n"
+        "paper's best rectangular model, 0.12 x 0.12 x 0.20 m, pushed to 0.15 m at the paper's\n"
+        "0.01 m/s); the settled sample comes from the cache (prepared once, its time is setup_s) and\n"
+        "S steps of the push are timed; projected_full_push_wall_s is the whole push at that rate.\n"
+        "Prints particle-steps per second of the stepping loop and the peak resident memory.\n"
+        "  --n N        particles (default 10000; penetrate: the container is scaled, shape kept,\n"
+        "               to hold about N; default the model as configured)\n"
+        "  --steps S    steps (default 1000; penetrate: 2000, 0 = the whole push)\n"
         "  --threads T  threads (default 1)\n"
         "  --repeat R   repeat and report the median (default 1)\n"
         "  --json       one JSON line per run: particle_steps_per_s, wall_s, peak_rss_mb, threads\n"
-        "  --dump FILE  final state 'id x y z vx vy vz wx wy wz' for the equivalence check\n");
+        "  --dump FILE  final state 'id x y z vx vy vz wx wy wz' for the equivalence check\n"
+        "  --config F   penetrate: scenario (default: the built-in defaults, the paper's model)\n"
+        "  --fast       penetrate: 0.03 m/s (the documented fast rate); --paper-rate: 0.01 m/s\n"
+        "  --cache DIR  penetrate: settled-sample cache (default out/bench/sample_cache)\n");
     return args.help() ? 0 : 2;
   }
   const std::string problem = args.positional()[0];
-  if (problem != "settle" && problem != "dense") throw UsageError("unknown bench problem '" + problem + "'");
-  const long long n = args.get_int("n", 10000), steps = args.get_int("steps", 1000);
+  if (problem != "settle" && problem != "dense" && problem != "penetrate")
+    throw UsageError("unknown bench problem '" + problem + "' (settle, dense, penetrate)");
+  const bool penetrate = problem == "penetrate";
+  const long long n = args.get_int("n", penetrate ? 0 : 10000), steps = args.get_int("steps", penetrate ? 2000 : 1000);
   const int threads = static_cast<int>(args.get_int("threads", 1));
   const int repeat = static_cast<int>(args.get_int("repeat", 1));
-  if (n < 2 || n > 2000000) throw UsageError("--n must be in [2, 2000000]");
-  if (steps < 1) throw UsageError("--steps must be >= 1");
+  if ((n < 2 && !(penetrate && n == 0)) || n > 2000000) throw UsageError("--n must be in [2, 2000000]");
+  if (steps < (penetrate ? 0 : 1)) throw UsageError(penetrate ? "--steps must be >= 0" : "--steps must be >= 1");
   if (threads < 1 || threads > 256) throw UsageError("--threads must be in [1, 256]");
   if (repeat < 1) throw UsageError("--repeat must be >= 1");
+  if (penetrate) {
+    Scenario s = args.has("config") ? load_scenario(args.get("config")) : Scenario{};
+    apply_rate_flags(args, s);
+    if (n > 0) {
+      // Same shape, linear size scaled so that the model holds about N particles.
+      const double f = std::cbrt(static_cast<double>(n) / s.expected_particle_count());
+      s.container.side_m *= f;
+      s.container.diameter_m *= f;
+      s.container.height_m *= f;
+      s.penetration.depth_m *= f;
+    }
+    const std::string cache = args.has("cache") ? args.get("cache") : std::string("out/bench/sample_cache");
+    std::vector<double> rates;
+    for (int r = 0; r < repeat; ++r) {
+      const json b = run_penetrate_bench(s, steps, threads, cache);
+      rates.push_back(b["particle_steps_per_s"].get<double>());
+      if (args.has("json")) {
+        std::printf("%s\n", b.dump().c_str());
+      } else {
+        std::printf("penetrate N=%zu steps=%lld threads=%d: loop %.3f s, %.3g particle-steps/s, peak RSS %.1f MiB, "
+                    "dt %.3g s, whole push %.0f steps ~ %.0f s\n",
+                    b["n"].get<size_t>(), b["steps"].get<long long>(), threads, b["wall_s"].get<double>(),
+                    b["particle_steps_per_s"].get<double>(), b["peak_rss_mb"].get<double>(), b["dt_s"].get<double>(),
+                    b["steps_full_push"].get<double>(), b["projected_full_push_wall_s"].get<double>());
+      }
+      std::fflush(stdout);
+    }
+    print_median_rate(problem, rates, args.has("json"));
+    return 0;
+  }
   std::vector<double> rates;
   for (int r = 0; r < repeat; ++r) {
     const BenchResult b = run_bench(problem, static_cast<size_t>(n), steps, threads, args.get("dump"));
@@ -263,6 +323,7 @@ int cmd_bench(int argc, char** argv) {
     }
     std::fflush(stdout);
   }
+  print_median_rate(problem, rates, args.has("json"));
   return 0;
 }
 

@@ -1,5 +1,8 @@
 #include "solver/bench.hpp"
 
+#include "solver/penetration.hpp"
+#include "solver/sample.hpp"
+
 #include <sys/resource.h>
 #include <time.h>
 
@@ -151,6 +154,56 @@ BenchResult run_bench(const std::string& problem, size_t n, long long steps, int
     std::fclose(f);
   }
   return r;
+}
+
+json run_penetrate_bench(Scenario s, long long steps, int threads, const std::string& cache_dir) {
+  s.threads = threads;
+  validate_penetration(s);
+  const auto t0 = std::chrono::steady_clock::now();
+  SampleInfo info;
+  bool cached = false;
+  World w = load_or_prepare_sample(s, cache_dir, info, {}, nullptr, &cached);
+  w.params.threads = threads;
+  const double surface = surface_height(w);
+  const size_t n_bonds = install_layered_bonds(w, s, std::min(surface, s.container.height_m));
+  const auto t1 = std::chrono::steady_clock::now();
+  const double c1 = process_cpu_s();
+  const PenetrationRun run = push_cone(w, s, surface, nullptr, {}, 0, {}, steps);
+  const double c2 = process_cpu_s();
+  const auto t2 = std::chrono::steady_clock::now();
+  const double loop_s = std::chrono::duration<double>(t2 - t1).count();
+  const double n = static_cast<double>(w.p.size());
+  const double rate = loop_s > 0 ? n * run.steps / loop_s : 0.0;
+  // The whole push at the rate measured: depth / (velocity dt) steps.
+  const double steps_full = s.penetration.depth_m / (s.penetration.velocity_m_s * run.dt_s);
+  const double depth_reached = run.samples.empty() ? 0.0 : run.samples.back().depth_m;
+  json layers = json::array();
+  for (const auto& l : s.layers)
+    layers.push_back({{"bottom_depth_m", l.bottom_depth_m}, {"bond_kn_pa_m", l.bond_kn_pa_m}, {"bond_ks_pa_m", l.bond_ks_pa_m}});
+  return json{{"problem", "penetrate"},
+              {"n", w.p.size()},
+              {"steps", run.steps},
+              {"threads", threads},
+              {"wall_s", loop_s},
+              {"loop_cpu_s", c2 - c1},
+              {"setup_s", std::chrono::duration<double>(t1 - t0).count()},
+              {"sample_from_cache", cached},
+              {"particle_steps_per_s", rate},
+              {"peak_rss_mb", peak_rss_mb()},
+              {"bytes_per_particle", peak_rss_mb() * 1048576.0 / std::max(1.0, n)},
+              {"n_bonds", n_bonds},
+              {"bonds_intact_end", run.bonds_end.intact},
+              {"dt_s", run.dt_s},
+              {"velocity_m_s", s.penetration.velocity_m_s},
+              {"depth_m", s.penetration.depth_m},
+              {"depth_reached_m", depth_reached},
+              {"steps_full_push", steps_full},
+              {"projected_full_push_wall_s", rate > 0 ? steps_full * n / rate : 0.0},
+              {"container", {{"shape", s.container.shape}, {"side_m", s.container.side_m}, {"height_m", s.container.height_m}}},
+              {"ball_kn_n_m", s.particles.kn_n_m},
+              {"ball_ks_n_m", s.particles.ks_n_m},
+              {"tool_kn_n_m", s.penetration.tool_kn_n_m},
+              {"bond_layers", layers}};
 }
 
 }  // namespace conedem

@@ -3,6 +3,7 @@
 // same contact parameters, so ConeDEM's throughput compares with LAMMPS and LIGGGHTS.
 #include <string>
 
+#include "solver/scenario.hpp"
 #include "solver/world.hpp"
 
 namespace conedem {
@@ -27,6 +28,12 @@ struct BenchResult {
 World make_bench_world(const std::string& problem, size_t n, int threads);
 BenchResult run_bench(const std::string& problem, size_t n, long long steps, int threads,
                       const std::string& dump_path = "");
+// "penetrate": the bonded penetration model of a scenario (the paper's best rectangular model in
+// bench/penetrate_paper.json): the settled sample from `cache_dir` (prepared and stored when
+// missing; its time is `setup_s`), the layered bonds, then `steps` steps of the push timed
+// (all steps when <= 0). Besides the throughput it reports the stiffnesses in use, the step,
+// and the wall time the whole push to the target depth takes at the measured rate.
+json run_penetrate_bench(Scenario s, long long steps, int threads, const std::string& cache_dir);
 double peak_rss_mb();
 double process_cpu_s();  // CPU time of the process so far (all threads)
 

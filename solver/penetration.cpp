@@ -56,7 +56,7 @@ void validate_penetration(const Scenario& s) {
 
 PenetrationRun push_cone(World& w, const Scenario& s, double surface_m, std::atomic<bool>* cancel,
                          const ProgressFn& progress, int n_frames,
-                         const std::function<void(const World&, double)>& frame) {
+                         const std::function<void(const World&, double)>& frame, long long max_steps) {
   const auto t0 = std::chrono::steady_clock::now();
   const PenetrationConfig& pc = s.penetration;
   const PenetrometerGeometry g = penetrometer_geometry(pc);
@@ -93,7 +93,7 @@ PenetrationRun push_cone(World& w, const Scenario& s, double surface_m, std::ato
   if (frame) frame(w, 0.0);
   next_frame = frame_step;
   long long since_sample = 0;
-  while (depth_now() < pc.depth_m) {
+  while (depth_now() < pc.depth_m && (max_steps <= 0 || w.step_index - start_step < max_steps)) {
     w.step();
     ++since_sample;
     const double depth = depth_now();

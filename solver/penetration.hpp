@@ -35,9 +35,11 @@ struct PenetrationRun {
 
 // Adds the penetrometer to a prepared, bonded world and pushes it to the target depth.
 // `frame(world, depth)` is called at `n_frames` evenly spaced depths (VTU output).
+// `max_steps` > 0 stops the push after that many steps even above the target depth (the
+// throughput benchmark times a part of the push).
 PenetrationRun push_cone(World& w, const Scenario& s, double surface_m, std::atomic<bool>* cancel,
                          const ProgressFn& progress, int n_frames,
-                         const std::function<void(const World&, double)>& frame);
+                         const std::function<void(const World&, double)>& frame, long long max_steps = 0);
 
 // Binned CI on comparison depths (mean of the raw samples within +-half a step) and the OLS
 // trend evaluated there.

@@ -157,8 +157,13 @@ CONEDEM_PAIR_LAW_CLONES void pair_law(PairBatch& b, int m, double dt) {
 }  // namespace
 
 int World::add_particle(const Vec3& x, double radius, double density, uint16_t material) {
-  const int64_t identity = p.id.empty() ? 0 : *std::max_element(p.id.begin(), p.id.end()) + 1;
+  // A new identity is one past the largest: rescanning the ids for every particle made adding N
+  // particles O(N^2), so the next id is kept while the store only grew through this function.
+  if (p.id.size() != id_scan_size_)
+    next_id_ = p.id.empty() ? 0 : *std::max_element(p.id.begin(), p.id.end()) + 1;
+  const int64_t identity = next_id_++;
   const int k = p.add(x, radius, density, material, identity);
+  id_scan_size_ = p.id.size();
   motion.push_back(kDynamic);
   invalidate();
   return k;
@@ -362,23 +367,10 @@ void World::plan() {
     defer = std::max(defer, pl.hi);
     PartitionScratch& sc = scratch_[t];
     sc.spill.assign(6 * static_cast<size_t>(pl.hi - pl.end + 1), 0.0);
-    size_t max_block_pairs = 0;
-    for (int32_t i0 = pl.begin; i0 < pl.end; i0 += kBlock) {
-      const int32_t i1 = std::min(pl.end, i0 + kBlock);
-      max_block_pairs = std::max<size_t>(max_block_pairs, c_first_[i1] - c_first_[i0]);
-    }
-    if (sc.touch_k.size() < max_block_pairs) {
-      sc.touch_k.resize(max_block_pairs);
-      sc.touch_i.resize(max_block_pairs);
-      sc.sep_k.resize(max_block_pairs);
-    }
     if (uniform_material_) {
       // One material: its pair properties stay in the batch (the gather skips them).
       const PairProps& pp = pair_props_[p.material[0] * n_materials_ + p.material[0]];
       PairBatch& pb = sc.batch[0];
-  int32_t* const touch_k = sc.touch_k.data();
-  int32_t* const touch_i = sc.touch_i.data();
-  int32_t* const sep_k = sc.sep_k.data();
       std::fill(pb.kn, pb.kn + PairBatch::kSize, pp.kn);
       std::fill(pb.ks, pb.ks + PairBatch::kSize, pp.ks);
       std::fill(pb.mu, pb.mu + PairBatch::kSize, pp.mu);
@@ -413,8 +405,12 @@ struct Sink {
   int32_t end;
   inline void add(int32_t j, const Vec3& f, const Vec3& t) const {
     if (j < end) {
-      force[j] += f;
-      torque[j] += t;
+      // Both loads before both stores: force and torque are arrays of one size, so force[j] and
+      // torque[j] share their address bits below 4 KiB, and a load of torque[j] issued after the
+      // store to force[j] would wait on it (4K aliasing).
+      const Vec3 f0 = force[j], t0 = torque[j];
+      force[j] = f0 + f;
+      torque[j] = t0 + t;
     } else {
       double* s = spill + 6 * static_cast<size_t>(j - end);
       s[0] += f.x();
@@ -450,9 +446,6 @@ void World::sweep_partition(int t) {
   uint8_t* const flag = c_flag_.data();
   const Sink sink{force, torque, sc.spill.data(), pl.end};
   PairBatch& pb = sc.batch[0];
-  int32_t* const touch_k = sc.touch_k.data();
-  int32_t* const touch_i = sc.touch_i.data();
-  int32_t* const sep_k = sc.sep_k.data();
 
   const double dt = dt_s;
   const double zeta_n = params.damping_normal_ratio, zeta_s = params.damping_shear_ratio;
@@ -470,38 +463,13 @@ void World::sweep_partition(int t) {
       force[zeroed].setZero();
       torque[zeroed].setZero();
     }
-    // Which candidate pairs touch (branch-free compaction); a separated pair loses its history.
-    int m = 0, n_sep = 0;
-    for (int32_t i = i0; i < i1; ++i) {
-      const Vec3 xi = pos[i];
-      const double ri = radius[i];
-      for (int32_t k = c_first_[i], k1 = c_first_[i + 1]; k < k1; ++k) {
-        const int32_t j = cj[k];
-        const double rsum = ri + radius[j];
-        const int touching = (pos[j] - xi).squaredNorm() < rsum * rsum;
-        touch_k[m] = k;
-        touch_i[m] = i;
-        m += touching;
-        sep_k[n_sep] = k;
-        n_sep += flag[k] & (touching ^ 1);
-        flag[k] = static_cast<uint8_t>(touching);
-      }
-    }
-    for (int q = 0; q < n_sep; ++q) shear[sep_k[q]].setZero();
     // The contact law on the touching pairs, in batches: gather, law, scatter in list order, so
     // every particle receives its forces in the same order as one pair at a time.
-    for (int q0 = 0; q0 < m; q0 += PairBatch::kSize) {
-      const int nq = std::min(PairBatch::kSize, m - q0);
-      const int32_t* const bk = touch_k + q0;
-      const int32_t* const bi = touch_i + q0;
+    auto contact_batch = [&](const int nq) {
+      const int32_t* const bk = pb.pair;
+      const int32_t* const bi = pb.first;
       for (int q = 0; q < nq; ++q) {
         const int32_t k = bk[q], i = bi[q], j = cj[k];
-        const Vec3 &xi = pos[i], &xj = pos[j];
-        pb.dx[q] = xj.x() - xi.x();
-        pb.dy[q] = xj.y() - xi.y();
-        pb.dz[q] = xj.z() - xi.z();
-        pb.ri[q] = radius[i];
-        pb.rj[q] = radius[j];
         pb.vix[q] = vel[i].x(), pb.viy[q] = vel[i].y(), pb.viz[q] = vel[i].z();
         pb.vjx[q] = vel[j].x(), pb.vjy[q] = vel[j].y(), pb.vjz[q] = vel[j].z();
         pb.wix[q] = angvel[i].x(), pb.wiy[q] = angvel[i].y(), pb.wiz[q] = angvel[i].z();
@@ -525,8 +493,19 @@ void World::sweep_partition(int t) {
         }
       }
       pair_law<kNormalDash, kShearDash>(pb, nq, dt);
+      // The pairs of one particle i are consecutive: its force and torque stay in registers for
+      // the run, with the same additions in the same order (bit for bit one pair at a time).
+      int32_t run_i = bi[0];
+      Vec3 force_i = force[run_i], torque_i = torque[run_i];
       for (int q = 0; q < nq; ++q) {
         const int32_t k = bk[q], i = bi[q], j = cj[k];
+        if (i != run_i) {
+          force[run_i] = force_i;
+          torque[run_i] = torque_i;
+          run_i = i;
+          force_i = force[i];
+          torque_i = torque[i];
+        }
         shear[k] = Vec3(pb.sx[q], pb.sy[q], pb.sz[q]);
         const Vec3 f(pb.fx[q], pb.fy[q], pb.fz[q]);
         Vec3 ti(pb.tix[q], pb.tiy[q], pb.tiz[q]), tj(pb.tjx[q], pb.tjy[q], pb.tjz[q]);
@@ -553,11 +532,42 @@ void World::sweep_partition(int t) {
           // Suction part: a pull s pi R*^2 between the touching pair (on j towards i).
           if (pp.suction_pa > 0.0) fj -= (pp.suction_pa * M_PI * r_eff * r_eff) * n;
         }
-        force[i] -= fj;
-        torque[i] -= ti;
+        force_i -= fj;
+        torque_i -= ti;
         sink.add(j, fj, tj);
       }
+      force[run_i] = force_i;
+      torque[run_i] = torque_i;
+    };
+    // Which candidate pairs touch: branch-free compaction straight into the batch, whose centre
+    // offsets the test has just computed; a separated pair loses its history.
+    int m = 0;
+    for (int32_t i = i0; i < i1; ++i) {
+      const Vec3 xi = pos[i];
+      const double ri = radius[i];
+      for (int32_t k = c_first_[i], k1 = c_first_[i + 1]; k < k1; ++k) {
+        const int32_t j = cj[k];
+        const double rj = radius[j];
+        const double rsum = ri + rj;
+        const Vec3 d = pos[j] - xi;
+        const int touching = d.squaredNorm() < rsum * rsum;
+        pb.dx[m] = d.x();
+        pb.dy[m] = d.y();
+        pb.dz[m] = d.z();
+        pb.ri[m] = ri;
+        pb.rj[m] = rj;
+        pb.pair[m] = k;
+        pb.first[m] = i;
+        m += touching;
+        if (flag[k] & (touching ^ 1)) shear[k].setZero();
+        flag[k] = static_cast<uint8_t>(touching);
+        if (m == PairBatch::kSize) {
+          contact_batch(m);
+          m = 0;
+        }
+      }
     }
+    if (m > 0) contact_batch(m);
 
     // Walls touching the block's particles (always owned).
     for (; wp < pl.wall_end && wall_contacts.particle[wp] < i1; ++wp) {
@@ -1253,6 +1263,7 @@ void World::save(std::ostream& out) const {
 }
 
 void World::load(std::istream& in) {
+  id_scan_size_ = static_cast<size_t>(-1);  // the ids are replaced: rescan on the next add
   char magic[8];
   in.read(magic, sizeof magic);
   const bool version2 = in && std::memcmp(magic, kMagicV2, sizeof magic) == 0;

@@ -27,6 +27,7 @@ struct PairBatch {
   alignas(64) double vix[kSize], viy[kSize], viz[kSize], vjx[kSize], vjy[kSize], vjz[kSize];
   alignas(64) double wix[kSize], wiy[kSize], wiz[kSize], wjx[kSize], wjy[kSize], wjz[kSize];
   alignas(64) double kn[kSize], ks[kSize], mu[kSize], cn[kSize], cs[kSize];  // cn, cs: dashpots
+  alignas(64) int32_t pair[kSize], first[kSize];  // the pair's index in the list, its particle i
   // in and out: the stored shear force
   alignas(64) double sx[kSize], sy[kSize], sz[kSize];
   // intermediate
@@ -192,8 +193,6 @@ class World {
   };
   struct alignas(64) PartitionScratch {
     std::vector<double> spill;              // 6 doubles (force, torque) per particle in [end, hi]
-    std::vector<int32_t> touch_k, touch_i;  // touching pairs of the current block
-    std::vector<int32_t> sep_k;             // pairs of the block that separated this step
     std::vector<PairBatch> batch = std::vector<PairBatch>(1);  // the contact law's operands
     std::vector<Vec3> wall_force;           // per wall
     std::vector<int> wall_contacts;
@@ -213,6 +212,9 @@ class World {
   void refresh_props();
   void check_cancel() const;
 
+  // The next particle identity, valid while p.id still has id_scan_size_ entries.
+  int64_t next_id_ = 0;
+  size_t id_scan_size_ = static_cast<size_t>(-1);
   CellGrid grid_;
   std::vector<Vec3> ref_pos_;          // positions at the last pair-list build
   std::vector<Vec3> wall_ref_origin_;  // wall origins at the last wall-list build

@@ -129,3 +129,39 @@ TEST_CASE("conedem settle writes the summary, checkpoint and ParaView series of 
   // A second run into the same folder is refused rather than overwriting the first.
   CHECK(run_cli("settle --config " + dir + "/small.json --out " + out + " --quiet", dir + "/log2.txt") == 2);
 }
+
+TEST_CASE("conedem bench penetrate times a part of the push on a bonded model", "[cli][bench]") {
+  const std::string dir = temp_dir("bench_penetrate");
+  write_text_file(dir + "/small.json", R"({
+    "seed": 4,
+    "container": {"side_m": 0.035, "height_m": 0.04},
+    "particles": {"radius_min_m": 0.0025, "radius_max_m": 0.003},
+    "settle": {"ratio_target": 0.01},
+    "penetration": {"depth_m": 0.02}
+  })");
+  const std::string cmd = "bench penetrate --config " + dir + "/small.json --steps 40 --fast --json --cache " + dir + "/cache";
+  REQUIRE(run_cli(cmd, dir + "/first.txt") == 0);
+  REQUIRE(run_cli(cmd, dir + "/second.txt") == 0);
+  const json first = json::parse(read_text_file(dir + "/first.txt"));
+  const json b = json::parse(read_text_file(dir + "/second.txt"));
+  CHECK_FALSE(first["sample_from_cache"].get<bool>());
+  CHECK(b["sample_from_cache"].get<bool>());
+  // The same sample either way: the timed steps repeat bit for bit.
+  CHECK(b["n"] == first["n"]);
+  CHECK(b["bonds_intact_end"] == first["bonds_intact_end"]);
+  CHECK(b["n_bonds"].get<int>() > 0);
+  CHECK(b["steps"].get<long long>() == 40);
+  const double n = b["n"].get<double>(), wall = b["wall_s"].get<double>(), dt = b["dt_s"].get<double>();
+  CHECK(n > 50);
+  CHECK(b["velocity_m_s"].get<double>() == Approx(0.03));
+  CHECK(b["particle_steps_per_s"].get<double>() == Approx(n * 40 / wall).epsilon(1e-9));
+  // The whole push is depth / (v dt) steps; the projection scales the measured time to it.
+  const double full = 0.02 / (0.03 * dt);
+  CHECK(b["steps_full_push"].get<double>() == Approx(full).epsilon(1e-9));
+  CHECK(b["projected_full_push_wall_s"].get<double>() == Approx(full * wall / 40).epsilon(1e-6));
+  // The cone moved 40 steps at v, not to the target depth.
+  CHECK(b["depth_reached_m"].get<double>() <= 40 * 0.03 * dt * (1 + 1e-9));
+  CHECK(b["peak_rss_mb"].get<double>() > 0);
+  CHECK(run_cli("bench penetrate --steps -1", dir + "/bad.txt") == 2);
+  CHECK(read_text_file(dir + "/bad.txt").find("--steps") != std::string::npos);
+}
