@@ -91,4 +91,209 @@ bool World::bond_one(size_t k, Vec3& f_j, Vec3& t_i, Vec3& t_j) {
   return true;
 }
 
+namespace {
+
+#ifndef CONEDEM_BOND_LAW_CLONES
+#define CONEDEM_BOND_LAW_CLONES __attribute__((noinline, target_clones("default", "avx2", "avx512f")))
+#endif
+
+// Operands of the bond law for a batch of intact bonds, structure of arrays.
+struct BondBatch {
+  static constexpr int kSize = 64;
+  alignas(64) double dx[kSize], dy[kSize], dz[kSize], ri[kSize], rj[kSize], rb[kSize];
+  alignas(64) double vix[kSize], viy[kSize], viz[kSize], vjx[kSize], vjy[kSize], vjz[kSize];
+  alignas(64) double wix[kSize], wiy[kSize], wiz[kSize], wjx[kSize], wjy[kSize], wjz[kSize];
+  alignas(64) double kn[kSize], ks[kSize], sigma_c[kSize], tau_c[kSize], tan_phi[kSize];
+  // in and out: the bond's stored forces and moments
+  alignas(64) double fn[kSize], fsx[kSize], fsy[kSize], fsz[kSize], mt[kSize], mbx[kSize], mby[kSize], mbz[kSize];
+  // intermediate
+  alignas(64) double aix[kSize], aiy[kSize], aiz[kSize], ajx[kSize], ajy[kSize], ajz[kSize];
+  alignas(64) double area[kSize], inertia[kSize], polar[kSize], spin[kSize];
+  alignas(64) double vtx[kSize], vty[kSize], vtz[kSize], wtw[kSize], wbx[kSize], wby[kSize], wbz[kSize];
+  // out: force on j, torques on i and j, and the failure (0 intact, 1 tension, 2 shear)
+  alignas(64) double out[9][kSize];
+  alignas(64) int32_t failed[kSize];
+  int32_t bond[kSize];
+};
+
+// Turns (x, y, z) with the pair like rotate_in_tangent_plane, one lane: the same operations.
+inline void turn_lane(double& x, double& y, double& z, double nx, double ny, double nz, double twist) {
+  const double mag2 = (x * x + y * y) + z * z;
+  double rx = x + twist * (ny * z - nz * y);
+  double ry = y + twist * (nz * x - nx * z);
+  double rz = z + twist * (nx * y - ny * x);
+  const double along = (rx * nx + ry * ny) + rz * nz;
+  rx = rx - along * nx;
+  ry = ry - along * ny;
+  rz = rz - along * nz;
+  const double new2 = (rx * rx + ry * ry) + rz * rz;
+  const double keep = std::sqrt(mag2 / new2);
+  const bool rotate = mag2 != 0.0, rescale = new2 > 0.0;
+  x = rotate ? (rescale ? rx * keep : rx) : x;
+  y = rotate ? (rescale ? ry * keep : ry) : y;
+  z = rotate ? (rescale ? rz * keep : rz) : z;
+}
+
+// The Potyondy-Cundall law of World::bond_one on a batch: short branch-free loops over the
+// lanes that vectorise, every lane doing bond_one's IEEE operations in its order, so the
+// results are bit for bit those of one bond at a time (the tests compare the two).
+CONEDEM_BOND_LAW_CLONES void bond_law(BondBatch& b, int m, double dt, double beta, bool mohr_coulomb) {
+#pragma omp simd
+  for (int q = 0; q < m; ++q) {
+    const double dx = b.dx[q], dy = b.dy[q], dz = b.dz[q];
+    const double dist = std::sqrt((dx * dx + dy * dy) + dz * dz);
+    const double nx = dx / dist, ny = dy / dist, nz = dz / dist;
+    b.dx[q] = nx;
+    b.dy[q] = ny;
+    b.dz[q] = nz;
+    const double gap = (dist - b.ri[q]) - b.rj[q];
+    const double si = b.ri[q] + 0.5 * gap, sj = b.rj[q] + 0.5 * gap;
+    const double aix = nx * si, aiy = ny * si, aiz = nz * si;
+    const double ajx = -nx * sj, ajy = -ny * sj, ajz = -nz * sj;
+    b.aix[q] = aix, b.aiy[q] = aiy, b.aiz[q] = aiz;
+    b.ajx[q] = ajx, b.ajy[q] = ajy, b.ajz[q] = ajz;
+    const double wix = b.wix[q], wiy = b.wiy[q], wiz = b.wiz[q];
+    const double wjx = b.wjx[q], wjy = b.wjy[q], wjz = b.wjz[q];
+    const double vrx = (b.vjx[q] + (wjy * ajz - wjz * ajy)) - (b.vix[q] + (wiy * aiz - wiz * aiy));
+    const double vry = (b.vjy[q] + (wjz * ajx - wjx * ajz)) - (b.viy[q] + (wiz * aix - wix * aiz));
+    const double vrz = (b.vjz[q] + (wjx * ajy - wjy * ajx)) - (b.viz[q] + (wix * aiy - wiy * aix));
+    const double vn = (vrx * nx + vry * ny) + vrz * nz;
+    b.vtx[q] = vrx - vn * nx;
+    b.vty[q] = vry - vn * ny;
+    b.vtz[q] = vrz - vn * nz;
+    const double wrx = wjx - wix, wry = wjy - wiy, wrz = wjz - wiz;
+    const double twist = (wrx * nx + wry * ny) + wrz * nz;
+    b.wtw[q] = twist;
+    b.wbx[q] = wrx - twist * nx;
+    b.wby[q] = wry - twist * ny;
+    b.wbz[q] = wrz - twist * nz;
+    const double rb = b.rb[q];
+    const double area = M_PI * rb * rb;
+    b.area[q] = area;
+    b.inertia[q] = 0.25 * M_PI * rb * rb * rb * rb;
+    b.polar[q] = 0.5 * M_PI * rb * rb * rb * rb;
+    const double sx = wix + wjx, sy = wiy + wjy, sz = wiz + wjz;
+    b.spin[q] = 0.5 * ((sx * nx + sy * ny) + sz * nz) * dt;
+    b.fn[q] = b.fn[q] + b.kn[q] * area * vn * dt;
+  }
+#pragma omp simd
+  for (int q = 0; q < m; ++q) {
+    double x = b.fsx[q], y = b.fsy[q], z = b.fsz[q];
+    turn_lane(x, y, z, b.dx[q], b.dy[q], b.dz[q], b.spin[q]);
+    const double c = b.ks[q] * b.area[q] * dt;
+    b.fsx[q] = x - c * b.vtx[q];
+    b.fsy[q] = y - c * b.vty[q];
+    b.fsz[q] = z - c * b.vtz[q];
+    b.mt[q] = b.mt[q] - b.ks[q] * b.polar[q] * b.wtw[q] * dt;
+  }
+#pragma omp simd
+  for (int q = 0; q < m; ++q) {
+    double x = b.mbx[q], y = b.mby[q], z = b.mbz[q];
+    turn_lane(x, y, z, b.dx[q], b.dy[q], b.dz[q], b.spin[q]);
+    const double c = b.kn[q] * b.inertia[q] * dt;
+    b.mbx[q] = x - c * b.wbx[q];
+    b.mby[q] = y - c * b.wby[q];
+    b.mbz[q] = z - c * b.wbz[q];
+  }
+#pragma omp simd
+  for (int q = 0; q < m; ++q) {
+    const double fn = b.fn[q], mt = b.mt[q], rb = b.rb[q], area = b.area[q];
+    const double fsx = b.fsx[q], fsy = b.fsy[q], fsz = b.fsz[q];
+    const double mbx = b.mbx[q], mby = b.mby[q], mbz = b.mbz[q];
+    const double mb_norm = std::sqrt((mbx * mbx + mby * mby) + mbz * mbz);
+    const double fs_norm = std::sqrt((fsx * fsx + fsy * fsy) + fsz * fsz);
+    const double sigma = fn / area + beta * mb_norm * rb / b.inertia[q];
+    const double tau = fs_norm / area + beta * std::abs(mt) * rb / b.polar[q];
+    const double reduced = b.tau_c[q] - (fn / area) * b.tan_phi[q];
+    const double tau_c = mohr_coulomb ? (0.0 < reduced ? reduced : 0.0) : b.tau_c[q];
+    const bool tension = sigma >= b.sigma_c[q];
+    b.failed[q] = tension ? 1 : (tau >= tau_c ? 2 : 0);
+  }
+#pragma omp simd
+  for (int q = 0; q < m; ++q) {
+    const double nx = b.dx[q], ny = b.dy[q], nz = b.dz[q];
+    const double fn = b.fn[q], mt = b.mt[q];
+    const double fx = -fn * nx + b.fsx[q], fy = -fn * ny + b.fsy[q], fz = -fn * nz + b.fsz[q];
+    const double mx = mt * nx + b.mbx[q], my = mt * ny + b.mby[q], mz = mt * nz + b.mbz[q];
+    const double aix = b.aix[q], aiy = b.aiy[q], aiz = b.aiz[q];
+    const double ajx = b.ajx[q], ajy = b.ajy[q], ajz = b.ajz[q];
+    b.out[0][q] = fx;
+    b.out[1][q] = fy;
+    b.out[2][q] = fz;
+    b.out[3][q] = -((aiy * fz - aiz * fy) + mx);
+    b.out[4][q] = -((aiz * fx - aix * fz) + my);
+    b.out[5][q] = -((aix * fy - aiy * fx) + mz);
+    b.out[6][q] = (ajy * fz - ajz * fy) + mx;
+    b.out[7][q] = (ajz * fx - ajx * fz) + my;
+    b.out[8][q] = (ajx * fy - ajy * fx) + mz;
+  }
+}
+
+}  // namespace
+
+void World::bond_range(size_t k0, size_t k1, double* const out) {
+  BondList& bl = bonds;
+  BondBatch b;
+  const double dt = dt_s;
+  const Vec3* const pos = p.pos.data();
+  const Vec3* const vel = p.vel.data();
+  const Vec3* const angvel = p.angvel.data();
+  const double* const radius = p.radius.data();
+  auto run = [&](int m) {
+    for (int q = 0; q < m; ++q) {
+      const size_t k = static_cast<size_t>(b.bond[q]);
+      const int32_t i = bl.i[k], j = bl.j[k];
+      b.dx[q] = pos[j].x() - pos[i].x();
+      b.dy[q] = pos[j].y() - pos[i].y();
+      b.dz[q] = pos[j].z() - pos[i].z();
+      b.ri[q] = radius[i];
+      b.rj[q] = radius[j];
+      b.rb[q] = bl.radius[k];
+      b.vix[q] = vel[i].x(), b.viy[q] = vel[i].y(), b.viz[q] = vel[i].z();
+      b.vjx[q] = vel[j].x(), b.vjy[q] = vel[j].y(), b.vjz[q] = vel[j].z();
+      b.wix[q] = angvel[i].x(), b.wiy[q] = angvel[i].y(), b.wiz[q] = angvel[i].z();
+      b.wjx[q] = angvel[j].x(), b.wjy[q] = angvel[j].y(), b.wjz[q] = angvel[j].z();
+      const BondLayerProps& pr = bl.props[bl.layer[k]];
+      const double scale = bl.strength_scale[k];
+      b.kn[q] = pr.kn_pa_m;
+      b.ks[q] = pr.ks_pa_m;
+      b.sigma_c[q] = pr.tensile_strength_pa * scale;
+      b.tau_c[q] = pr.shear_strength_pa * scale;
+      b.tan_phi[q] = pr.tan_friction;
+      b.fn[q] = bl.fn[k];
+      b.fsx[q] = bl.fs[k].x(), b.fsy[q] = bl.fs[k].y(), b.fsz[q] = bl.fs[k].z();
+      b.mt[q] = bl.mt[k];
+      b.mbx[q] = bl.mb[k].x(), b.mby[q] = bl.mb[k].y(), b.mbz[q] = bl.mb[k].z();
+    }
+    bond_law(b, m, dt, bl.moment_factor, bl.mohr_coulomb);
+    for (int q = 0; q < m; ++q) {
+      const size_t k = static_cast<size_t>(b.bond[q]);
+      if (b.failed[q]) {
+        bl.state[k] = b.failed[q] == 1 ? kBondBrokenTension : kBondBrokenShear;
+        bl.fn[k] = 0.0;
+        bl.fs[k].setZero();
+        bl.mt[k] = 0.0;
+        bl.mb[k].setZero();
+        continue;
+      }
+      bl.fn[k] = b.fn[q];
+      bl.fs[k] = Vec3(b.fsx[q], b.fsy[q], b.fsz[q]);
+      bl.mt[k] = b.mt[q];
+      bl.mb[k] = Vec3(b.mbx[q], b.mby[q], b.mbz[q]);
+      double* o = out + 9 * k;
+      for (int c = 0; c < 9; ++c) o[c] = b.out[c][q];
+    }
+  };
+  int m = 0;
+  for (size_t k = k0; k < k1; ++k) {
+    b.bond[m] = static_cast<int32_t>(k);
+    m += bl.state[k] == kBondIntact;
+    if (m == BondBatch::kSize) {
+      run(m);
+      m = 0;
+    }
+  }
+  if (m > 0) run(m);
+}
+
 }  // namespace conedem

@@ -691,17 +691,7 @@ void World::run_sweep() {
   // Bonds first, each into its own slot (any split gives the same numbers); the sweep gathers
   // them per particle.
   const size_t nb = bonds.size();
-  auto bond_chunk = [&](int t) {
-    double* out = bond_out_.data();
-    for (size_t k = nb * t / T, e = nb * (t + 1) / T; k < e; ++k) {
-      Vec3 f_j, t_i, t_j;
-      if (!bond_one(k, f_j, t_i, t_j)) continue;
-      double* o = out + 9 * k;
-      o[0] = f_j.x(), o[1] = f_j.y(), o[2] = f_j.z();
-      o[3] = t_i.x(), o[4] = t_i.y(), o[5] = t_i.z();
-      o[6] = t_j.x(), o[7] = t_j.y(), o[8] = t_j.z();
-    }
-  };
+  auto bond_chunk = [&](int t) { bond_range(nb * t / T, nb * (t + 1) / T, bond_out_.data()); };
 #ifdef _OPENMP
   if (T > 1 && p.size() >= kParallelMin) {
 #pragma omp parallel num_threads(T)

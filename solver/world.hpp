@@ -166,6 +166,13 @@ class World {
   // maps the bond's midpoint to its layer index in bonds.props. Returns the number installed.
   size_t install_bonds(double gap_m, double radius_multiplier, const std::function<uint8_t(const Vec3&)>& layer_of);
 
+  // The parallel-bond law at the current state and step dt_s. bond_one: bond k alone, false when
+  // it is broken (now or before); force on j f_j (on i: -f_j) and the torques. bond_range: the
+  // same law on the bonds [k0, k1) in vectorised batches, bit for bit bond_one's results; writes
+  // (f_j, t_i, t_j) of each intact bond k to out[9 k .. 9 k + 8]. The step uses bond_range.
+  bool bond_one(size_t k, Vec3& f_j, Vec3& t_i, Vec3& t_j);
+  void bond_range(size_t k0, size_t k1, double* out);
+
   uint64_t state_hash() const;
   void save(std::ostream& out) const;
   void load(std::istream& in);
@@ -203,7 +210,7 @@ class World {
   template <bool kNormalDash, bool kShearDash, bool kExtras>
   void sweep_partition(int t);
   // One bond's law: false when it is broken (now or before). Force on j f_j (on i: -f_j), torques.
-  bool bond_one(size_t k, Vec3& f_j, Vec3& t_i, Vec3& t_j);
+
   void integrate_range(int t, int32_t i0, int32_t i1, bool add_spill);
   void force_sweep();
   void plan();

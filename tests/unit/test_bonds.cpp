@@ -1,6 +1,7 @@
 // Parallel bonds (Potyondy & Cundall 2004) against closed forms.
 #include <catch2/catch.hpp>
 #include <cmath>
+#include <cstring>
 
 #include "solver/sample.hpp"
 #include "solver/world.hpp"
@@ -244,5 +245,72 @@ TEST_CASE("layers: bonds take the strength of the layer at their depth", "[bonds
     const double mid_z = 0.5 * (w.p.pos[w.bonds.i[k]].z() + w.p.pos[w.bonds.j[k]].z());
     const double expected = (0.2 - mid_z) < 0.08 ? 4.27e5 : 6.4e5;
     CHECK(w.bonds.props[w.bonds.layer[k]].tensile_strength_pa == expected);
+  }
+}
+
+TEST_CASE("the batched bond law gives bond_one's results bit for bit, failures included", "[bonds][batch]") {
+  // Random pairs near contact with random motion and stored loads, two layers, strengths that
+  // break some bonds in tension and some in shear; more bonds than one batch holds.
+  for (const bool mohr_coulomb : {false, true}) {
+    INFO("mohr_coulomb " << mohr_coulomb);
+    World w;
+    w.add_material({"ball", 2e6, 2e6, 0.5, 0.0});
+    Rng rng(17);
+    auto u = [&](double a, double b) { return a + (b - a) * rng.uniform(); };
+    auto vec = [&](double s) { return Vec3(u(-s, s), u(-s, s), u(-s, s)); };
+    const int n_bonds = 301;
+    for (int k = 0; k < n_bonds; ++k) {
+      const double ri = u(2e-3, 4e-3), rj = u(2e-3, 4e-3);
+      const Vec3 xi = vec(0.05);
+      const Vec3 axis = vec(1.0).normalized();
+      const int a = w.add_particle(xi, ri, 2650, 0);
+      const int b = w.add_particle(xi + (ri + rj + u(-2e-4, 2e-4)) * axis, rj, 2650, 0);
+      for (int q : {a, b}) {
+        w.p.vel[q] = vec(0.05);
+        w.p.angvel[q] = vec(20.0);
+      }
+      w.bonds.add(a, b, static_cast<uint8_t>(k % 2), 0.7 * std::min(ri, rj));
+      w.bonds.fn[k] = u(-5.0, 5.0);
+      const Vec3 fs = vec(3.0), mb = vec(2e-3);
+      w.bonds.fs[k] = k % 7 == 0 ? Vec3::Zero() : Vec3(fs - fs.dot(axis) * axis);
+      w.bonds.mb[k] = k % 5 == 0 ? Vec3::Zero() : Vec3(mb - mb.dot(axis) * axis);
+      w.bonds.mt[k] = u(-1e-3, 1e-3);
+      w.bonds.strength_scale[k] = u(0.5, 1.5);
+      if (k % 11 == 0) w.bonds.state[k] = kBondBrokenShear;  // broken before: no output
+    }
+    w.bonds.props.push_back(props(4e10, 3e10, 2.0e5, 1.5e5));
+    w.bonds.props.push_back(props(2e10, 2e10, 6.0e5, 5.0e5));
+    w.bonds.props[1].tan_friction = 0.4;
+    w.bonds.mohr_coulomb = mohr_coulomb;
+    w.bonds.moment_factor = 0.8;
+    w.dt_s = 2e-6;
+
+    World scalar = w, batched = w;
+    std::vector<double> out_scalar(9 * n_bonds, -7.0), out_batched(9 * n_bonds, -7.0);
+    std::vector<uint8_t> intact(n_bonds);
+    for (int k = 0; k < n_bonds; ++k) {
+      Vec3 f, ti, tj;
+      intact[k] = scalar.bond_one(k, f, ti, tj);
+      if (!intact[k]) continue;
+      double* o = out_scalar.data() + 9 * k;
+      for (int c = 0; c < 3; ++c) o[c] = f[c], o[3 + c] = ti[c], o[6 + c] = tj[c];
+    }
+    batched.bond_range(0, n_bonds, out_batched.data());
+    int n_tension = 0, n_shear = 0;
+    for (int k = 0; k < n_bonds; ++k) {
+      INFO("bond " << k);
+      REQUIRE(batched.bonds.state[k] == scalar.bonds.state[k]);
+      n_tension += scalar.bonds.state[k] == kBondBrokenTension;
+      n_shear += scalar.bonds.state[k] == kBondBrokenShear && k % 11 != 0;
+      CHECK(std::memcmp(&batched.bonds.fn[k], &scalar.bonds.fn[k], sizeof(double)) == 0);
+      CHECK(std::memcmp(&batched.bonds.mt[k], &scalar.bonds.mt[k], sizeof(double)) == 0);
+      CHECK(std::memcmp(batched.bonds.fs[k].data(), scalar.bonds.fs[k].data(), sizeof(Vec3)) == 0);
+      CHECK(std::memcmp(batched.bonds.mb[k].data(), scalar.bonds.mb[k].data(), sizeof(Vec3)) == 0);
+      CHECK(std::memcmp(out_batched.data() + 9 * k, out_scalar.data() + 9 * k, 9 * sizeof(double)) == 0);
+    }
+    // The case covers intact bonds and both failure modes.
+    CHECK(n_tension > 5);
+    CHECK(n_shear > 5);
+    CHECK(n_bonds - n_tension - n_shear - (n_bonds + 10) / 11 > 30);
   }
 }
