@@ -25,6 +25,13 @@ SimulateFn surrogate_penetration() {
       if (e.tool_interface.enabled) ci *= 1.0 + e.tool_interface.friction - 0.3 + e.tool_interface.adhesion_kpa / 100.0;
       // Suction: a cohesion that the failed soil keeps, growing with depth below the cone.
       if (e.moisture_suction.enabled) ci += 0.002 * e.moisture_suction.suction_kpa * std::sqrt(z / 0.1);
+      // Lateral boundary: rigid walls would carry a stress growing with the push, about
+      // 100 kPa z / L (L the container's half-width; as measured on the small DEM box); walls that
+      // hold sigma_h relieve the part above it, CI losing up to 60 % where the relief is complete.
+      if (e.lateral_boundary.enabled && z > 0.0) {
+        const double rigid_kpa = 100.0 * z / s.container.half_width_m();
+        ci *= 1.0 - 0.6 * std::max(0.0, 1.0 - e.lateral_boundary.lateral_stress_kpa / rigid_kpa);
+      }
       ci += 0.004 * std::sin(1000.0 * z + 0.7 * static_cast<double>(s.seed));
       p.depth_m.push_back(z);
       p.ci_mpa.push_back(ci);
@@ -47,6 +54,7 @@ std::vector<std::pair<std::string, double>> draw_settings(const std::string& eff
   }
   if (effect == "strength_gradient") return {{"per_m", rng.uniform(8.0, 30.0)}};
   if (effect == "moisture_suction") return {{"suction_kpa", rng.uniform(30.0, 150.0)}};
+  if (effect == "lateral_boundary") return {{"lateral_stress_kpa", rng.uniform(5.0, 50.0)}};
   return {{"friction", rng.uniform(0.6, 1.0)}, {"adhesion_kpa", rng.uniform(0.0, 30.0)}};
 }
 
@@ -55,6 +63,7 @@ std::string main_key(const std::string& effect) {
   if (effect == "compacted_layer") return "factor";
   if (effect == "strength_gradient") return "per_m";
   if (effect == "moisture_suction") return "suction_kpa";
+  if (effect == "lateral_boundary") return "lateral_stress_kpa";
   return "friction";
 }
 

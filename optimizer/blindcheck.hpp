@@ -24,7 +24,10 @@ struct BlindCheckOptions {
 // CI(z) = (tensile strength of the layer at z / 1e5 Pa) z MPa; rolling resistance scales it by
 // 1 + 2 mu_r, a compacted layer adds 0.4 (f(z) - 1) MPa with f the bond-strength factor, a
 // strength gradient adds 20 per_m z^2 MPa, the tool interface scales by 1 + mu_t - 0.3 +
-// c_a / 100 kPa, suction adds 0.002 s sqrt(z / 0.1 m) MPa (s in kPa); a seed-dependent ripple of 0.004 MPa makes packings differ.
+// c_a / 100 kPa, suction adds 0.002 s sqrt(z / 0.1 m) MPa (s in kPa), a lateral boundary holding
+// sigma_h scales it by 1 - 0.6 max(0, 1 - sigma_h / sigma_rigid(z)) with the rigid walls' stress
+// sigma_rigid = 100 kPa z / L, L the container's half-width; a seed-dependent ripple of 0.004 MPa
+// makes packings differ.
 SimulateFn surrogate_penetration();
 
 // Runs the cases; with out_dir writes blindcheck.json (and each case's field.csv and

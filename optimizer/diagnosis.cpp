@@ -228,6 +228,9 @@ std::vector<double> doubles_of(const json& a) {
 }
 
 // The parameter a candidate is screened by: its value when the effect is off, a finite step.
+// The lateral boundary has no value that gives the rigid walls back: its off value is the bound
+// nearest them (the strongest confinement, which the rigid walls approach) and its step goes
+// down to the default, so its column is the secant from the rigid walls to a yielding boundary.
 struct MainParameter {
   std::string key;
   double off = 0.0, step = 0.0;
@@ -238,6 +241,10 @@ MainParameter main_parameter(const std::string& effect, const Scenario& s) {
   if (effect == "compacted_layer") return {"factor", 1.0, 1.0};
   if (effect == "strength_gradient") return {"per_m", 0.0, 10.0};
   if (effect == "moisture_suction") return {"suction_kpa", 0.0, 30.0};
+  if (effect == "lateral_boundary") {
+    const double upper = effect_parameter(effect, "lateral_stress_kpa").upper;
+    return {"lateral_stress_kpa", upper, LateralBoundaryEffect{}.lateral_stress_kpa - upper};
+  }
   return {"friction", std::min(1.0, s.penetration.tool_friction), 0.3};  // tool_interface
 }
 
@@ -463,18 +470,18 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
     one.parameters.push_back(effect_parameter_spec(e, mp.key, range.lower, range.upper, mp.off));
     const double step = std::min(mp.step, range.upper - mp.off);
     const double a_lo = range.lower - mp.off, a_hi = range.upper - mp.off;
-    // The effect's sensitivity column at one placement (only the layer has several).
-    auto column = [&](const Scenario& where) {
+    // The effect's sensitivity column at one placement (only the layer has several) and step.
+    auto column = [&](const Scenario& where, double by) {
       CalibrationEvaluator ev(where, one, data, cache, callbacks.simulate, nullptr, ctx.cancel);
       ev.prepare(base_spec.seeds);
       std::vector<double> v = best_values;
-      v.push_back(mp.off + step);
+      v.push_back(mp.off + by);
       const EvaluationResult on = ev.evaluate(v, base_spec.seeds);
       Eigen::VectorXd je(static_cast<Eigen::Index>(n));
-      for (size_t k = 0; k < n; ++k) je(static_cast<Eigen::Index>(k)) = (on.profile.ci_mpa[k] - sim_best[k]) / step;
+      for (size_t k = 0; k < n; ++k) je(static_cast<Eigen::Index>(k)) = (on.profile.ci_mpa[k] - sim_best[k]) / by;
       return je;
     };
-    Eigen::VectorXd je = column(placed);
+    Eigen::VectorXd je = column(placed, step);
     LinearFit fit = bounded_fit(all, r, jb, &je, a_lo, a_hi, sigma, rho, true);
     if (e == "compacted_layer") {
       for (double top : {layer_top - 0.5 * dz, layer_top})
@@ -482,7 +489,7 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
           if (top == layer_top - 0.5 * dz && bottom == layer_bottom + 0.5 * dz) continue;  // done above
           if (bottom - top < 0.005) continue;
           const Scenario where = place(top, bottom);
-          const Eigen::VectorXd col = column(where);
+          const Eigen::VectorXd col = column(where, step);
           const LinearFit f = bounded_fit(all, r, jb, &col, a_lo, a_hi, sigma, rho, true);
           if (f.q < fit.q) {
             fit = f;
@@ -490,6 +497,18 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
             placed = where;
           }
         }
+    }
+    if (e == "lateral_boundary") {
+      // The relief starts where the rigid walls' stress would pass the held one, so its onset
+      // depth moves with the stress: a second column at the middle of the range (the first is
+      // at the default, low stress), the better fit kept.
+      const double by = 0.5 * (range.lower + range.upper) - mp.off;
+      const Eigen::VectorXd col = column(placed, by);
+      const LinearFit f = bounded_fit(all, r, jb, &col, a_lo, a_hi, sigma, rho, true);
+      if (f.q < fit.q) {
+        fit = f;
+        je = col;
+      }
     }
     const double cv = held_out_error(r, jb, &je, a_lo, a_hi, sigma, dspec.blocks);
     // How much of the effect's signature the base parameters can reproduce: R^2 of its

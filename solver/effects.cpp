@@ -35,6 +35,14 @@ const std::vector<EffectInfo>& effect_catalogue() {
        "CI higher by a near-constant fraction from the depth where the cone is embedded (13.8 mm) on",
        {{"friction", 0.0, 1.0, "1", "soil-metal friction coefficient mu_t"},
         {"adhesion_kpa", 0.0, 50.0, "kPa", "soil-metal adhesion c_a"}}},
+      {"lateral_boundary",
+       "the soil beyond the sample instead of rigid container walls: the side walls hold a lateral "
+       "confining stress during the push and yield to it",
+       "CI lower than with rigid walls, the more so the lower the stress and increasingly with depth as "
+       "the cone's stress bulb reaches the walls (the rigid walls' passive confinement is capped)",
+       {{"lateral_stress_kpa", 0.5, 100.0, "kPa",
+         "normal stress the servo-controlled side walls hold (rigid walls: at rest about the overburden, "
+         "tens of kPa under the push)"}}},
   };
   return catalogue;
 }
@@ -60,6 +68,7 @@ std::vector<std::string> EffectsConfig::enabled() const {
   if (strength_gradient.enabled) names.push_back("strength_gradient");
   if (tool_interface.enabled) names.push_back("tool_interface");
   if (moisture_suction.enabled) names.push_back("moisture_suction");
+  if (lateral_boundary.enabled) names.push_back("lateral_boundary");
   return names;
 }
 
@@ -84,6 +93,10 @@ double* effect_field(EffectsConfig& e, const std::string& name, const std::strin
   if (name == "moisture_suction") {
     *enabled = &e.moisture_suction.enabled;
     return &e.moisture_suction.suction_kpa;
+  }
+  if (name == "lateral_boundary") {
+    *enabled = &e.lateral_boundary.enabled;
+    return &e.lateral_boundary.lateral_stress_kpa;
   }
   *enabled = &e.tool_interface.enabled;
   return key == "friction" ? &e.tool_interface.friction : &e.tool_interface.adhesion_kpa;

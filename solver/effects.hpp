@@ -14,7 +14,10 @@
 //                       bonded or not, so it survives bond breakage (a liquid bridge);
 //   tool_interface      soil-metal friction and adhesion on the cone and the shaft: friction
 //                       coefficient mu_t and adhesion c_a (interface shear strength
-//                       tau = c_a + sigma tan(delta): a contact's slip limit mu_t Fn + c_a 2 pi R delta).
+//                       tau = c_a + sigma tan(delta): a contact's slip limit mu_t Fn + c_a 2 pi R delta);
+//   lateral_boundary    the soil beyond the sample instead of rigid container walls: during the
+//                       push the side walls are servo-controlled to hold a lateral confining
+//                       stress (solver/lateral_boundary.hpp), so the soil can yield sideways.
 //
 // docs/diagnosis.md gives each one's expected signature on a cone-index profile. The
 // parameter bounds below are the plausible ranges the scenario validation, the diagnosis and
@@ -73,12 +76,18 @@ struct ToolInterfaceEffect {
   double adhesion_kpa = 5.0; // c_a
 };
 
+struct LateralBoundaryEffect {
+  bool enabled = false;
+  double lateral_stress_kpa = 5.0;  // normal stress the side walls hold
+};
+
 struct EffectsConfig {
   RollingResistanceEffect rolling_resistance;
   CompactedLayerEffect compacted_layer;
   StrengthGradientEffect strength_gradient;
   ToolInterfaceEffect tool_interface;
   MoistureSuctionEffect moisture_suction;
+  LateralBoundaryEffect lateral_boundary;
 
   // Names of the enabled effects, in catalogue order.
   std::vector<std::string> enabled() const;

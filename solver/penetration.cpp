@@ -8,6 +8,7 @@
 #include <fstream>
 
 #include "solver/analysis.hpp"
+#include "solver/lateral_boundary.hpp"
 #include "solver/output.hpp"
 
 namespace conedem {
@@ -80,6 +81,14 @@ PenetrationRun push_cone(World& w, const Scenario& s, double surface_m, std::ato
   w.walls[cone].velocity = v;
   w.walls[shaft].velocity = v;
   w.cancel = cancel;
+  // The lateral boundary: from the push on the side walls hold the lateral stress, their contact
+  // areas taken over the sample height at the push's start, their velocity capped at the push's
+  // (solver/lateral_boundary.hpp).
+  const bool lateral = s.effects.lateral_boundary.enabled;
+  LateralServo servo;
+  if (lateral)
+    servo = make_lateral_servo(w, 1e3 * s.effects.lateral_boundary.lateral_stress_kpa, surface_m, pc.velocity_m_s,
+                               kSoilMaterial);
 
   PenetrationRun run;
   run.surface_m = surface_m;
@@ -95,6 +104,7 @@ PenetrationRun push_cone(World& w, const Scenario& s, double surface_m, std::ato
   long long since_sample = 0;
   while (depth_now() < pc.depth_m) {
     w.step();
+    if (lateral) update_lateral_servo(w, servo);
     ++since_sample;
     const double depth = depth_now();
     const bool by_depth = pc.sample_every_m > 0.0;
@@ -123,6 +133,7 @@ PenetrationRun push_cone(World& w, const Scenario& s, double surface_m, std::ato
     }
     if (((w.step_index - start_step) & 1023) == 0) check_cancel(cancel);
   }
+  if (lateral) stop_lateral_servo(w, servo);
   run.steps = w.step_index - start_step;
   run.dt_s = w.dt_s;
   run.bonds_end = w.bonds.counts();

@@ -299,6 +299,10 @@ void describe(V& v, Scenario& s) {
       c.field("enabled", x.moisture_suction.enabled);
       c.field("suction_kpa", x.moisture_suction.suction_kpa, range("moisture_suction", "suction_kpa"));
     });
+    e.section("lateral_boundary", [&](auto& c) {
+      c.field("enabled", x.lateral_boundary.enabled);
+      c.field("lateral_stress_kpa", x.lateral_boundary.lateral_stress_kpa, range("lateral_boundary", "lateral_stress_kpa"));
+    });
   });
   v.section("output", [&](auto& c) {
     c.field("vtu", s.output.vtu);

@@ -1,7 +1,8 @@
 #pragma once
 // Rigid walls: analytic surfaces that particles touch from one side. Each wall has its own
-// material (stiffness, friction) and a prescribed translational velocity; the forces the
-// particles exert on it are summed for reporting (cone force, wall loads, shear force).
+// material (stiffness, friction) and a prescribed translational velocity (and, for a cylinder, a
+// prescribed rate of change of its radius); the forces the particles exert on it are summed for
+// reporting (cone force, wall loads, shear force) and for servo control (a lateral boundary).
 #include <cstdint>
 #include <string>
 #include <vector>
@@ -30,11 +31,17 @@ struct Wall {
   double inner_radius = 0.0;   // cone: shaft radius; the flat shoulder spans inner_radius..radius
   double z_min = -1e30, z_max = 1e30;  // axial extent relative to origin.z() (cylinders, cone)
   Vec3 velocity = Vec3::Zero();        // prescribed translation, m/s
+  // Cylinders (inner and outer): prescribed rate of change of the radius, m/s; the surface moves
+  // along its normal (a servo-controlled cylindrical boundary). Ignored by planes and the cone.
+  double radius_rate = 0.0;
   uint16_t material = 0;
   bool active = true;
 
-  // Accumulated each step: force the particles exert on the wall (N) and contact count.
+  // Accumulated each step: force the particles exert on the wall (N), the sum of the normal parts
+  // of its contact forces (N, > 0 pressing: on a curved wall the pressure the vector sum cancels),
+  // and contact count.
   Vec3 force = Vec3::Zero();
+  double normal_force = 0.0;
   int n_contacts = 0;
 };
 

@@ -278,7 +278,11 @@ void World::rebuild_wall_candidates() {
   wall_contacts.wall.swap(new_wall_);
   wall_contacts.shear.swap(new_shear_);
   wall_ref_origin_.resize(walls.size());
-  for (size_t w = 0; w < walls.size(); ++w) wall_ref_origin_[w] = walls[w].origin;
+  wall_ref_radius_.resize(walls.size());
+  for (size_t w = 0; w < walls.size(); ++w) {
+    wall_ref_origin_[w] = walls[w].origin;
+    wall_ref_radius_[w] = walls[w].radius;
+  }
   need_plan_ = true;
 }
 
@@ -384,6 +388,7 @@ void World::plan() {
       std::fill(pb.mu, pb.mu + PairBatch::kSize, pp.mu);
     }
     sc.wall_force.resize(walls.size());
+    sc.wall_normal.resize(walls.size());
     sc.wall_contacts.resize(walls.size());
   }
   plan_walls();
@@ -398,6 +403,7 @@ void World::plan_walls() {
   }
   for (auto& sc : scratch_) {
     sc.wall_force.resize(walls.size());
+    sc.wall_normal.resize(walls.size());
     sc.wall_contacts.resize(walls.size());
   }
 }
@@ -435,6 +441,7 @@ void World::sweep_partition(int t) {
   PartitionScratch& sc = scratch_[t];
   std::fill(sc.spill.begin(), sc.spill.end(), 0.0);
   std::fill(sc.wall_force.begin(), sc.wall_force.end(), Vec3::Zero());
+  std::fill(sc.wall_normal.begin(), sc.wall_normal.end(), 0.0);
   std::fill(sc.wall_contacts.begin(), sc.wall_contacts.end(), 0);
   sc.max_disp2 = 0.0;
 
@@ -573,7 +580,10 @@ void World::sweep_partition(int t) {
       const double overlap = radius[i] - gap;
       const PairProps& pp = pair_props_[material[i] * n_materials_ + w.material];
       const Vec3 arm = -n * (radius[i] - 0.5 * overlap);
-      const Vec3 vrel = vel[i] + angvel[i].cross(arm) - w.velocity;  // particle relative to wall
+      Vec3 vrel = vel[i] + angvel[i].cross(arm) - w.velocity;  // particle relative to wall
+      // A cylinder whose radius changes: its surface moves along -n (inner) or +n (outer).
+      if (w.radius_rate != 0.0 && (w.type == WallType::CylinderInner || w.type == WallType::CylinderOuter))
+        vrel += (w.type == WallType::CylinderInner ? w.radius_rate : -w.radius_rate) * n;
       const double vn = vrel.dot(n);
       const Vec3 vt = vrel - vn * n;
       double fn = pp.kn * overlap;
@@ -603,6 +613,7 @@ void World::sweep_partition(int t) {
       force[i] += f;
       torque[i] += arm.cross(f);
       sc.wall_force[wi] -= f;
+      sc.wall_normal[wi] += fn;
       ++sc.wall_contacts[wi];
     }
 
@@ -737,17 +748,24 @@ void World::force_sweep() {
   // Wall loads and the displacement since the last build, reduced in partition order.
   for (size_t w = 0; w < walls.size(); ++w) {
     Vec3 f = Vec3::Zero();
+    double fn = 0.0;
     int nc = 0;
     for (const auto& sc : scratch_) {
       f += sc.wall_force[w];
+      fn += sc.wall_normal[w];
       nc += sc.wall_contacts[w];
     }
     walls[w].force = f;
+    walls[w].normal_force = fn;
     walls[w].n_contacts = nc;
   }
   for (const auto& sc : scratch_) max_disp2_ = std::max(max_disp2_, sc.max_disp2);
   const double dt = dt_s;
-  for (auto& w : walls) w.origin += dt * w.velocity;
+  for (auto& w : walls) {
+    w.origin += dt * w.velocity;
+    if (w.radius_rate != 0.0 && (w.type == WallType::CylinderInner || w.type == WallType::CylinderOuter))
+      w.radius += dt * w.radius_rate;
+  }
 }
 
 double World::estimate_dt() const {
@@ -811,7 +829,9 @@ double World::estimate_dt() const {
 
 void World::step() {
   if (pair_props_.empty() || n_materials_ != materials.size()) refresh_props();
-  if (ref_pos_.size() != p.size()) need_rebuild_ = true;
+  if (ref_pos_.size() != p.size() || wall_ref_origin_.size() != walls.size() ||
+      wall_ref_radius_.size() != walls.size())
+    need_rebuild_ = true;
   const double half_skin = 0.5 * params.skin_m;
   if (need_rebuild_ || max_disp2_ > half_skin * half_skin) {
     if (sort_every_rebuilds > 0 && p.size() > 1) {
@@ -824,11 +844,16 @@ void World::step() {
     rebuild_neighbors();
     if (params.dt_auto) dt_s = estimate_dt();
   } else {
-    // Walls move too: a wall and a particle approaching each other close the gap together.
-    double wall_move2 = 0.0;
-    for (size_t w = 0; w < walls.size(); ++w)
+    // Walls move too: a wall and a particle approaching each other close the gap together. A
+    // cylinder's surface also moves with its radius.
+    double wall_move2 = 0.0, radius_move = 0.0;
+    for (size_t w = 0; w < walls.size(); ++w) {
       wall_move2 = std::max(wall_move2, (walls[w].origin - wall_ref_origin_[w]).squaredNorm());
-    if (wall_move2 > 0.0 && std::sqrt(wall_move2) + std::sqrt(max_disp2_) > half_skin) rebuild_wall_candidates();
+      radius_move = std::max(radius_move, std::abs(walls[w].radius - wall_ref_radius_[w]));
+    }
+    if ((wall_move2 > 0.0 || radius_move > 0.0) &&
+        std::sqrt(wall_move2) + radius_move + std::sqrt(max_disp2_) > half_skin)
+      rebuild_wall_candidates();
     if (params.dt_auto && step_index % params.dt_refresh_steps == 0) dt_s = estimate_dt();
   }
   if (!params.dt_auto) dt_s = params.dt_fixed_s;
@@ -1100,8 +1125,10 @@ void World::sort_spatially() {
 namespace {
 
 // Version 3 added the per-bond strength scale and the material adhesion and own-friction flag,
-// version 4 the material suction; older files load with the defaults.
-constexpr char kMagic[8] = {'C', 'D', 'E', 'M', 'C', 'K', 'P', '4'};
+// version 4 the material suction, version 5 the walls' radius rate and normal force and the
+// radii at the last wall-list build; older files load with the defaults.
+constexpr char kMagic[8] = {'C', 'D', 'E', 'M', 'C', 'K', 'P', '5'};
+constexpr char kMagicV4[8] = {'C', 'D', 'E', 'M', 'C', 'K', 'P', '4'};
 constexpr char kMagicV3[8] = {'C', 'D', 'E', 'M', 'C', 'K', 'P', '3'};
 constexpr char kMagicV2[8] = {'C', 'D', 'E', 'M', 'C', 'K', 'P', '2'};
 constexpr char kExtraTag[8] = {'C', 'D', 'E', 'M', 'X', 'T', 'R', '1'};
@@ -1151,7 +1178,7 @@ struct Reader {
 };
 
 template <class A, class W>
-void wall_fields(A& a, W& w) {
+void wall_fields(A& a, W& w, bool with_radius_rate = true) {
   a.pod(w.type);
   a.str(w.name);
   a.pod(w.origin);
@@ -1169,6 +1196,10 @@ void wall_fields(A& a, W& w) {
   a.pod(w.active);
   a.pod(w.force);
   a.pod(w.n_contacts);
+  if (with_radius_rate) {  // since version 5
+    a.pod(w.radius_rate);
+    a.pod(w.normal_force);
+  }
 }
 
 template <class A, class M>
@@ -1239,6 +1270,7 @@ void World::save(std::ostream& out) const {
   w.vec(external_force);
   w.vec(ref_pos_);
   w.vec(wall_ref_origin_);
+  w.vec(wall_ref_radius_);
   w.pod(max_disp2_);
   const uint8_t nr = need_rebuild_;
   w.pod(nr);
@@ -1257,7 +1289,8 @@ void World::load(std::istream& in) {
   in.read(magic, sizeof magic);
   const bool version2 = in && std::memcmp(magic, kMagicV2, sizeof magic) == 0;
   const bool version3 = in && std::memcmp(magic, kMagicV3, sizeof magic) == 0;
-  if (!in || (std::memcmp(magic, kMagic, sizeof magic) != 0 && !version2 && !version3))
+  const bool version4 = in && std::memcmp(magic, kMagicV4, sizeof magic) == 0;
+  if (!in || (std::memcmp(magic, kMagic, sizeof magic) != 0 && !version2 && !version3 && !version4))
     throw std::runtime_error("checkpoint: not a ConeDEM checkpoint");
   Reader r{in};
   r.pod(time_s);
@@ -1290,7 +1323,7 @@ void World::load(std::istream& in) {
   r.pod(nw);
   if (nw > 65535) throw std::runtime_error("checkpoint: corrupt wall count");
   walls.assign(nw, Wall{});
-  for (auto& wl : walls) wall_fields(r, wl);
+  for (auto& wl : walls) wall_fields(r, wl, !version2 && !version3 && !version4);
   r.vec(contacts.i);
   r.vec(contacts.j);
   r.vec(contacts.shear);
@@ -1316,6 +1349,13 @@ void World::load(std::istream& in) {
   r.vec(external_force);
   r.vec(ref_pos_);
   r.vec(wall_ref_origin_);
+  if (version2 || version3 || version4) {
+    // No wall changed its radius before version 5.
+    wall_ref_radius_.assign(wall_ref_origin_.size(), 0.0);
+    for (size_t k = 0; k < wall_ref_radius_.size() && k < walls.size(); ++k) wall_ref_radius_[k] = walls[k].radius;
+  } else {
+    r.vec(wall_ref_radius_);
+  }
   r.pod(max_disp2_);
   uint8_t nr = 0;
   r.pod(nr);
@@ -1359,6 +1399,8 @@ void World::load(std::istream& in) {
       wall_contacts = std::move(wc);
     }
   }
+  if (wall_ref_radius_.size() != wall_ref_origin_.size())
+    throw std::runtime_error("checkpoint: inconsistent wall reference arrays");
   const size_t n = p.pos.size();
   if (p.vel.size() != n || p.radius.size() != n || motion.size() != n || contacts.i.size() != contacts.shear.size())
     throw std::runtime_error("checkpoint: inconsistent array sizes");

@@ -196,6 +196,7 @@ class World {
     std::vector<int32_t> sep_k;             // pairs of the block that separated this step
     std::vector<PairBatch> batch = std::vector<PairBatch>(1);  // the contact law's operands
     std::vector<Vec3> wall_force;           // per wall
+    std::vector<double> wall_normal;        // per wall: the normal parts of its contact forces
     std::vector<int> wall_contacts;
     double max_disp2 = 0.0;
   };
@@ -216,6 +217,7 @@ class World {
   CellGrid grid_;
   std::vector<Vec3> ref_pos_;          // positions at the last pair-list build
   std::vector<Vec3> wall_ref_origin_;  // wall origins at the last wall-list build
+  std::vector<double> wall_ref_radius_;  // wall radii at the last wall-list build (moving cylinders)
   double max_disp2_ = 0.0;             // max squared displacement since the last build
   bool need_rebuild_ = true;
   long long n_rebuilds_ = 0;

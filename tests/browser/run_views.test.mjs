@@ -129,7 +129,7 @@ test("run pages of shear, sweep and calibration jobs draw their plots and tables
     await page.goto(base + "#/jobs/1");
     await drawn("#diagnosis-chart", "the diagnosis plot");
     assert.match(await page.textContent("#diagnosis-verdict"), /compacted_layer/);
-    await page.waitForFunction(() => document.querySelectorAll("#candidate-table tbody tr").length === 5);
+    await page.waitForFunction(() => document.querySelectorAll("#candidate-table tbody tr").length === 6);
     await page.waitForSelector("#flagged-table tbody tr");
     assert.match(await page.textContent("#diagnosis-chart"), /with compacted_layer/);
     await shot(page, "diagnosis");

@@ -249,3 +249,23 @@ TEST_CASE("conedem diagnose: report.json with the interface names, the run store
   CHECK(bc.contains("false_positive_rate"));
   fs::remove_all(dir);
 }
+
+TEST_CASE("a planted lateral boundary is screened first and its refit recovers the held stress", "[diagnosis][lateral]") {
+  // Walls held at 40 kPa: in the stand-in the relief starts where the rigid walls' stress
+  // (100 kPa z / L, L = 0.05 m) passes it, at 0.02 m. The lateral boundary has no value that
+  // gives the rigid walls back; its screening columns run from the strongest confinement down.
+  const json report = run_diagnosis(diagnosis_case(), field_of("lateral_boundary", {{"lateral_stress_kpa", 40.0}}),
+                                    RunContext{}, {surrogate(), {}});
+  INFO(report.dump(1));
+  REQUIRE(report["gap_test"]["significant"] == true);
+  bool seen = false;
+  for (const auto& c : report["candidates"]) {
+    if (c["effect"] != "lateral_boundary") continue;
+    seen = true;
+    CHECK(c["screen_rank"] == 1);
+    REQUIRE(c["confirmed"] == true);
+    CHECK(c["counts"] == true);
+    CHECK(c["params"]["lateral_boundary.lateral_stress_kpa"].get<double>() == Approx(40.0).epsilon(0.15));
+  }
+  CHECK(seen);
+}

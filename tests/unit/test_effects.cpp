@@ -1,15 +1,17 @@
 // The candidate effects of solver/effects.hpp: closed forms for each part (the rolling torque
 // on a pressed pair, the adhesion in a wall contact's slip limit, the depth factor of the bond
-// strengths), validation naming the key, and each effect's documented direction on a small
-// penetration run against the same packing.
+// strengths, the equilibrium of the lateral boundary's servo walls), validation naming the key,
+// and each effect's documented direction on a small penetration run against the same packing.
 #include <catch2/catch.hpp>
 
 #include <unistd.h>
 
 #include <cmath>
 #include <filesystem>
+#include <sstream>
 
 #include "solver/effects.hpp"
+#include "solver/lateral_boundary.hpp"
 #include "solver/penetration.hpp"
 #include "solver/scenario.hpp"
 #include "solver/walls.hpp"
@@ -22,6 +24,71 @@ namespace {
 
 std::string rejected_field(const json& j) {
   return test::rejected_field_of([&] { scenario_from_json(j); });
+}
+
+// The small bonded penetration run of the direction tests: a 0.05 x 0.05 x 0.06 m box of about
+// 1000 particles pushed 0.03 m at 0.3 m/s (about 10 s a run here).
+Scenario small_penetration_case() {
+  Scenario base;
+  base.seed = 4;
+  base.container.side_m = 0.05;
+  base.container.height_m = 0.06;
+  base.particles.radius_min_m = 0.0025;
+  base.particles.radius_max_m = 0.003;
+  base.settle.ratio_target = 1e-2;
+  base.penetration.velocity_m_s = 0.3;
+  base.penetration.depth_m = 0.03;
+  base.penetration.comparison_step_m = 0.005;
+  base.output.vtu = false;
+  return base;
+}
+
+// A settled-sample cache of its own for a test (removed by the caller).
+std::string scratch_cache(const std::string& tag) {
+  namespace fs = std::filesystem;
+  return (fs::temp_directory_path() / ("conedem_" + tag + "_" + std::to_string(::getpid()))).string();
+}
+
+// The mean of the raw CI samples within a depth window: single binned values of an
+// 800-particle model scatter by tens of per cent, so each effect is set strongly enough to
+// stand clear of that scatter.
+double mean_ci(const PenetrationOutcome& o, double lo, double hi) {
+  double sum = 0;
+  int n = 0;
+  for (const auto& smp : o.run.samples)
+    if (smp.depth_m > lo && smp.depth_m <= hi) sum += smp.ci_mpa, ++n;
+  return sum / n;
+}
+
+// Frictionless spheres of radius r in one layer (centres at z = r, no gravity) inside the
+// container's side walls, which start `gap` clear of them: a 3 x 3 square grid in the box, a
+// hexagon around a centre sphere in the cylinder of radius 3 r.
+World servo_cell(bool box, double r, double kn, double gap) {
+  World w;
+  w.params.gravity = Vec3::Zero();
+  w.params.local_damping = 0.7;
+  w.params.dt_auto = false;
+  w.params.dt_fixed_s = 2e-6;
+  w.params.skin_m = 2e-4;
+  // Frictionless: no tangential force locked in while the walls close in, so the walls carry the
+  // rows' forces alone.
+  w.add_material({"ball", kn, kn, 0.0, 0.0});
+  w.add_material({"container", kn, kn, 0.0, 0.0});
+  if (box) {
+    for (int a = -1; a <= 1; ++a)
+      for (int b = -1; b <= 1; ++b) w.add_particle(Vec3(2 * r * a, 2 * r * b, r), r, 2500, 0);
+    const double h = 3 * r + gap;
+    w.add_wall(make_plane("wall_x-", Vec3(-h, 0, 0), Vec3::UnitX(), 1));
+    w.add_wall(make_plane("wall_x+", Vec3(h, 0, 0), -Vec3::UnitX(), 1));
+    w.add_wall(make_plane("wall_y-", Vec3(0, -h, 0), Vec3::UnitY(), 1));
+    w.add_wall(make_plane("wall_y+", Vec3(0, h, 0), -Vec3::UnitY(), 1));
+  } else {
+    w.add_particle(Vec3(0, 0, r), r, 2500, 0);
+    for (int k = 0; k < 6; ++k)
+      w.add_particle(Vec3(2 * r * std::cos(k * M_PI / 3), 2 * r * std::sin(k * M_PI / 3), r), r, 2500, 0);
+    w.add_wall(make_cylinder_inner("wall_cylinder", 0, 0, 3 * r + gap, 1));
+  }
+  return w;
 }
 
 }  // namespace
@@ -54,6 +121,13 @@ TEST_CASE("effects: out-of-range and unknown keys are rejected naming the key", 
   CHECK(rejected_field({{"effects", {{"compacted_layer", {{"thickness_m", 0.01}, {"edge_m", 0.02}}}}}}) ==
         "effects.compacted_layer.edge_m");
   CHECK(rejected_field({{"effects", {{"strength_gradient", {{"enabled", true}, {"per_m", 12.5}}}}}}) == "(accepted)");
+  CHECK(rejected_field({{"effects", {{"lateral_boundary", {{"lateral_stress_kpa", 0.1}}}}}}) ==
+        "effects.lateral_boundary.lateral_stress_kpa");
+  CHECK(rejected_field({{"effects", {{"lateral_boundary", {{"lateral_stress_kpa", 150.0}}}}}}) ==
+        "effects.lateral_boundary.lateral_stress_kpa");
+  CHECK(rejected_field({{"effects", {{"lateral_boundary", {{"k0", 0.5}}}}}}) == "effects.lateral_boundary.k0");
+  CHECK(rejected_field({{"effects", {{"lateral_boundary", {{"enabled", true}, {"lateral_stress_kpa", 20}}}}}}) ==
+        "(accepted)");
 }
 
 TEST_CASE("depth factor of the bond strengths: gradient and compacted layer with raised-cosine edges", "[effects][analytic]") {
@@ -190,31 +264,11 @@ TEST_CASE("tool adhesion raises a wall contact's slip limit by c_a 2 pi R delta"
 
 TEST_CASE("each effect changes a small penetration run in its documented direction", "[effects][penetration]") {
   namespace fs = std::filesystem;
-  Scenario base;
-  base.seed = 4;
-  base.container.side_m = 0.05;
-  base.container.height_m = 0.06;
-  base.particles.radius_min_m = 0.0025;
-  base.particles.radius_max_m = 0.003;
-  base.settle.ratio_target = 1e-2;
-  base.penetration.velocity_m_s = 0.3;
-  base.penetration.depth_m = 0.03;
-  base.penetration.comparison_step_m = 0.005;
-  base.output.vtu = false;
-  const std::string cache = (fs::temp_directory_path() / ("conedem_effects_" + std::to_string(::getpid()))).string();
+  const Scenario base = small_penetration_case();
+  const std::string cache = scratch_cache("effects");
   auto run = [&](const Scenario& s) { return run_penetration(s, RunContext{}, {}, cache); };
   const PenetrationOutcome plain = run(base);
   REQUIRE(plain.summary["effects"].empty());
-  // The mean of the raw CI samples within a depth window: single binned values of an
-  // 800-particle model scatter by tens of per cent, so each effect is set strongly enough to
-  // stand clear of that scatter.
-  auto mean_binned = [](const PenetrationOutcome& o, double lo, double hi) {
-    double sum = 0;
-    int n = 0;
-    for (const auto& smp : o.run.samples)
-      if (smp.depth_m > lo && smp.depth_m <= hi) sum += smp.ci_mpa, ++n;
-    return sum / n;
-  };
 
   // A compacted layer between 0.015 and 0.03 m (three times stronger): higher CI within it.
   Scenario layer = base;
@@ -222,13 +276,13 @@ TEST_CASE("each effect changes a small penetration run in its documented directi
   const PenetrationOutcome compacted = run(layer);
   CHECK(compacted.summary["sample_from_cache"] == true);  // the same packing
   CHECK(compacted.summary["effects"] == json::array({"compacted_layer"}));
-  CHECK(mean_binned(compacted, 0.02, 0.03) > 1.2 * mean_binned(plain, 0.02, 0.03));
+  CHECK(mean_ci(compacted, 0.02, 0.03) > 1.2 * mean_ci(plain, 0.02, 0.03));
 
   // A strength gradient of +30 % per cm: CI higher, the more so the deeper.
   Scenario gradient = base;
   gradient.effects.strength_gradient = {true, 30.0};
   const PenetrationOutcome graded = run(gradient);
-  CHECK(mean_binned(graded, 0.02, 0.03) > 1.2 * mean_binned(plain, 0.02, 0.03));
+  CHECK(mean_ci(graded, 0.02, 0.03) > 1.2 * mean_ci(plain, 0.02, 0.03));
 
   // Soil-metal friction 0 -> 1 with adhesion: the friction on the cone's face adds
   // mu cos(30 deg) / sin(30 deg) = 1.7 times the normal part to its axial force.
@@ -237,18 +291,92 @@ TEST_CASE("each effect changes a small penetration run in its documented directi
   const PenetrationOutcome smooth = run(tool);
   tool.effects.tool_interface = {true, 1.0, 50.0};
   const PenetrationOutcome sticky = run(tool);
-  CHECK(mean_binned(sticky, 0.015, 0.03) > 1.3 * mean_binned(smooth, 0.015, 0.03));
+  CHECK(mean_ci(sticky, 0.015, 0.03) > 1.3 * mean_ci(smooth, 0.015, 0.03));
 
   // Rolling resistance: grains that cannot roll resist the cone more.
   Scenario rolling = base;
   rolling.effects.rolling_resistance = {true, 0.5};
   const PenetrationOutcome rough = run(rolling);
-  CHECK(mean_binned(rough, 0.015, 0.03) > 1.1 * mean_binned(plain, 0.015, 0.03));
+  CHECK(mean_ci(rough, 0.015, 0.03) > 1.1 * mean_ci(plain, 0.015, 0.03));
 
   // Moisture suction: the failed soil keeps a cohesion, the cone meets more resistance.
   Scenario moist = base;
   moist.effects.moisture_suction = {true, 200.0};
   const PenetrationOutcome wet = run(moist);
-  CHECK(mean_binned(wet, 0.015, 0.03) > 1.1 * mean_binned(plain, 0.015, 0.03));
+  CHECK(mean_ci(wet, 0.015, 0.03) > 1.1 * mean_ci(plain, 0.015, 0.03));
+  fs::remove_all(cache);
+}
+
+TEST_CASE("lateral boundary: servo side walls settle at the target stress on a pressed cell of spheres",
+          "[effects][analytic][lateral]") {
+  // Gravity-free spheres in one layer, the side walls starting clear of them by more than the
+  // skin (so the walls must find them through the candidate list). The servo closes in and
+  // holds sigma_t on every wall: in the box each of the three rows of the grid carries
+  // F = sigma_t D H / 3 through two wall and two sphere contacts, so the walls stand
+  // D = 6 r / (1 + 2 sigma_t H (1/k_w + 1/k_pp) / 3) apart (k the series contact stiffnesses,
+  // H = 2 r); in the cylinder the wall's normal force is sigma_t 2 pi R H.
+  const double r = 0.005, kn = 2e6, target = 20e3, height = 2 * r, gap = 1e-3;
+  for (const bool box : {true, false}) {
+    INFO((box ? "box" : "cylinder"));
+    World w = servo_cell(box, r, kn, gap);
+    LateralServo servo = make_lateral_servo(w, target, height, 0.05);
+    REQUIRE(servo.walls.size() == (box ? 4u : 1u));
+    for (int k = 0; k < 30000; ++k) {
+      w.step();
+      update_lateral_servo(w, servo);
+    }
+    for (int k : servo.walls) {
+      INFO(w.walls[k].name);
+      CHECK(w.walls[k].n_contacts == (box ? 3 : 6));
+      CHECK(side_wall_stress(w, servo, k) == Approx(target).epsilon(1e-6));
+      CHECK(w.walls[k].velocity.norm() < 1e-4);
+      CHECK(std::abs(w.walls[k].radius_rate) < 1e-4);
+    }
+    if (box) {
+      const double kw = kn / 2, kpp = kn / 2;  // series: ball with wall, ball with ball
+      const double d = 6 * r / (1 + 2 * target * height * (1 / kw + 1 / kpp) / 3);
+      const double across = w.walls[1].origin.x() - w.walls[0].origin.x();
+      CHECK(6 * r - across == Approx(6 * r - d).epsilon(1e-3));  // the overlaps
+      CHECK(w.walls[3].origin.y() - w.walls[2].origin.y() == Approx(across).epsilon(1e-9));
+    } else {
+      const Wall& c = w.walls[servo.walls[0]];
+      CHECK(c.normal_force == Approx(target * 2 * M_PI * c.radius * height).epsilon(1e-6));
+      CHECK(c.force.norm() < 1e-6 * c.normal_force);  // the vector sum cancels on a cylinder
+      CHECK(c.radius < 3 * r);
+      // A restart repeats the moving cylinder bit for bit (radius rate and reference radii saved).
+      World straight = w;
+      for (int k = 0; k < 500; ++k) {
+        w.walls[servo.walls[0]].radius_rate = 0.02 * std::sin(k * 0.05);
+        straight.walls[servo.walls[0]].radius_rate = w.walls[servo.walls[0]].radius_rate;
+        if (k == 250) {
+          std::stringstream buf;
+          w.save(buf);
+          World resumed;
+          resumed.load(buf);
+          w = resumed;
+        }
+        w.step();
+        straight.step();
+      }
+      CHECK(w.state_hash() == straight.state_hash());
+      CHECK(w.walls[servo.walls[0]].radius == straight.walls[servo.walls[0]].radius);
+    }
+  }
+}
+
+TEST_CASE("lateral boundary: side walls holding a low stress give a lower CI than rigid walls",
+          "[effects][penetration][lateral]") {
+  namespace fs = std::filesystem;
+  const Scenario base = small_penetration_case();
+  const std::string cache = scratch_cache("lateral");
+  const PenetrationOutcome rigid = run_penetration(base, RunContext{}, {}, cache);
+  Scenario soft = base;
+  soft.effects.lateral_boundary = {true, 5.0};
+  const PenetrationOutcome yielding = run_penetration(soft, RunContext{}, {}, cache);
+  CHECK(yielding.summary["sample_from_cache"] == true);  // the same packing
+  CHECK(yielding.summary["effects"] == json::array({"lateral_boundary"}));
+  // Rigid walls carry tens of kPa under the push in this small box; held at 5 kPa they yield
+  // and the soil around the cone is less confined.
+  CHECK(mean_ci(yielding, 0.015, 0.03) < 0.7 * mean_ci(rigid, 0.015, 0.03));
   fs::remove_all(cache);
 }
