@@ -177,6 +177,7 @@ json run_penetrate_bench(Scenario s, long long steps, int threads, const std::st
   // The whole push at the rate measured: depth / (velocity dt) steps.
   const double steps_full = s.penetration.depth_m / (s.penetration.velocity_m_s * run.dt_s);
   const double depth_reached = run.samples.empty() ? 0.0 : run.samples.back().depth_m;
+  const double rss_mb = peak_rss_mb();
   json layers = json::array();
   for (const auto& l : s.layers)
     layers.push_back({{"bottom_depth_m", l.bottom_depth_m}, {"bond_kn_pa_m", l.bond_kn_pa_m}, {"bond_ks_pa_m", l.bond_ks_pa_m}});
@@ -189,8 +190,8 @@ json run_penetrate_bench(Scenario s, long long steps, int threads, const std::st
               {"setup_s", std::chrono::duration<double>(t1 - t0).count()},
               {"sample_from_cache", cached},
               {"particle_steps_per_s", rate},
-              {"peak_rss_mb", peak_rss_mb()},
-              {"bytes_per_particle", peak_rss_mb() * 1048576.0 / std::max(1.0, n)},
+              {"peak_rss_mb", rss_mb},
+              {"bytes_per_particle", rss_mb * 1048576.0 / std::max(1.0, n)},
               {"n_bonds", n_bonds},
               {"bonds_intact_end", run.bonds_end.intact},
               {"dt_s", run.dt_s},

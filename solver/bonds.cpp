@@ -116,24 +116,6 @@ struct BondBatch {
   int32_t bond[kSize];
 };
 
-// Turns (x, y, z) with the pair like rotate_in_tangent_plane, one lane: the same operations.
-inline void turn_lane(double& x, double& y, double& z, double nx, double ny, double nz, double twist) {
-  const double mag2 = (x * x + y * y) + z * z;
-  double rx = x + twist * (ny * z - nz * y);
-  double ry = y + twist * (nz * x - nx * z);
-  double rz = z + twist * (nx * y - ny * x);
-  const double along = (rx * nx + ry * ny) + rz * nz;
-  rx = rx - along * nx;
-  ry = ry - along * ny;
-  rz = rz - along * nz;
-  const double new2 = (rx * rx + ry * ry) + rz * rz;
-  const double keep = std::sqrt(mag2 / new2);
-  const bool rotate = mag2 != 0.0, rescale = new2 > 0.0;
-  x = rotate ? (rescale ? rx * keep : rx) : x;
-  y = rotate ? (rescale ? ry * keep : ry) : y;
-  z = rotate ? (rescale ? rz * keep : rz) : z;
-}
-
 // The Potyondy-Cundall law of World::bond_one on a batch: short branch-free loops over the
 // lanes that vectorise, every lane doing bond_one's IEEE operations in its order, so the
 // results are bit for bit those of one bond at a time (the tests compare the two).
@@ -154,9 +136,9 @@ CONEDEM_BOND_LAW_CLONES void bond_law(BondBatch& b, int m, double dt, double bet
     b.ajx[q] = ajx, b.ajy[q] = ajy, b.ajz[q] = ajz;
     const double wix = b.wix[q], wiy = b.wiy[q], wiz = b.wiz[q];
     const double wjx = b.wjx[q], wjy = b.wjy[q], wjz = b.wjz[q];
-    const double vrx = (b.vjx[q] + (wjy * ajz - wjz * ajy)) - (b.vix[q] + (wiy * aiz - wiz * aiy));
-    const double vry = (b.vjy[q] + (wjz * ajx - wjx * ajz)) - (b.viy[q] + (wiz * aix - wix * aiz));
-    const double vrz = (b.vjz[q] + (wjx * ajy - wjy * ajx)) - (b.viz[q] + (wix * aiy - wiy * aix));
+    const Lane3 vr = lane_relative_velocity({b.vix[q], b.viy[q], b.viz[q]}, {wix, wiy, wiz}, {aix, aiy, aiz},
+                                            {b.vjx[q], b.vjy[q], b.vjz[q]}, {wjx, wjy, wjz}, {ajx, ajy, ajz});
+    const double vrx = vr.x, vry = vr.y, vrz = vr.z;
     const double vn = (vrx * nx + vry * ny) + vrz * nz;
     b.vtx[q] = vrx - vn * nx;
     b.vty[q] = vry - vn * ny;
@@ -176,24 +158,21 @@ CONEDEM_BOND_LAW_CLONES void bond_law(BondBatch& b, int m, double dt, double bet
     b.spin[q] = 0.5 * ((sx * nx + sy * ny) + sz * nz) * dt;
     b.fn[q] = b.fn[q] + b.kn[q] * area * vn * dt;
   }
+  // The shear force and the bending moment turn with the bond plane, then take their increments.
 #pragma omp simd
   for (int q = 0; q < m; ++q) {
-    double x = b.fsx[q], y = b.fsy[q], z = b.fsz[q];
-    turn_lane(x, y, z, b.dx[q], b.dy[q], b.dz[q], b.spin[q]);
-    const double c = b.ks[q] * b.area[q] * dt;
-    b.fsx[q] = x - c * b.vtx[q];
-    b.fsy[q] = y - c * b.vty[q];
-    b.fsz[q] = z - c * b.vtz[q];
+    const Lane3 n{b.dx[q], b.dy[q], b.dz[q]};
+    const Lane3 fs = lane_turned_in_tangent_plane({b.fsx[q], b.fsy[q], b.fsz[q]}, n, b.spin[q]);
+    const double cs = b.ks[q] * b.area[q] * dt;
+    b.fsx[q] = fs.x - cs * b.vtx[q];
+    b.fsy[q] = fs.y - cs * b.vty[q];
+    b.fsz[q] = fs.z - cs * b.vtz[q];
     b.mt[q] = b.mt[q] - b.ks[q] * b.polar[q] * b.wtw[q] * dt;
-  }
-#pragma omp simd
-  for (int q = 0; q < m; ++q) {
-    double x = b.mbx[q], y = b.mby[q], z = b.mbz[q];
-    turn_lane(x, y, z, b.dx[q], b.dy[q], b.dz[q], b.spin[q]);
-    const double c = b.kn[q] * b.inertia[q] * dt;
-    b.mbx[q] = x - c * b.wbx[q];
-    b.mby[q] = y - c * b.wby[q];
-    b.mbz[q] = z - c * b.wbz[q];
+    const Lane3 mb = lane_turned_in_tangent_plane({b.mbx[q], b.mby[q], b.mbz[q]}, n, b.spin[q]);
+    const double cb = b.kn[q] * b.inertia[q] * dt;
+    b.mbx[q] = mb.x - cb * b.wbx[q];
+    b.mby[q] = mb.y - cb * b.wby[q];
+    b.mbz[q] = mb.z - cb * b.wbz[q];
   }
 #pragma omp simd
   for (int q = 0; q < m; ++q) {

@@ -19,4 +19,38 @@ inline void rotate_in_tangent_plane(Vec3& v, const Vec3& n, double twist_angle) 
   if (new2 > 0.0) v *= std::sqrt(mag2 / new2);
 }
 
+// Lane forms for the batched contact and bond laws: three plain doubles and the operations of
+// the Vec3 forms above in their order (Eigen's cross, dot and squaredNorm), so that a
+// vectorised lane gives bit for bit what the scalar law gives.
+struct Lane3 {
+  double x, y, z;
+};
+
+inline Lane3 lane_cross(const Lane3& a, const Lane3& b) {
+  return {a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x};
+}
+
+// Velocity of j's surface point relative to i's at the contact: (v_j + w_j x a_j) - (v_i + w_i x a_i).
+inline Lane3 lane_relative_velocity(const Lane3& vi, const Lane3& wi, const Lane3& ai, const Lane3& vj,
+                                    const Lane3& wj, const Lane3& aj) {
+  const Lane3 ci = lane_cross(wi, ai), cj = lane_cross(wj, aj);
+  return {(vj.x + cj.x) - (vi.x + ci.x), (vj.y + cj.y) - (vi.y + ci.y), (vj.z + cj.z) - (vi.z + ci.z)};
+}
+
+// rotate_in_tangent_plane, branch-free: both sides of its conditions computed, one selected.
+inline Lane3 lane_turned_in_tangent_plane(const Lane3& v, const Lane3& n, double twist_angle) {
+  const double mag2 = (v.x * v.x + v.y * v.y) + v.z * v.z;
+  const Lane3 c = lane_cross(n, v);
+  double rx = v.x + twist_angle * c.x, ry = v.y + twist_angle * c.y, rz = v.z + twist_angle * c.z;
+  const double along = (rx * n.x + ry * n.y) + rz * n.z;
+  rx = rx - along * n.x;
+  ry = ry - along * n.y;
+  rz = rz - along * n.z;
+  const double new2 = (rx * rx + ry * ry) + rz * rz;
+  const double keep = std::sqrt(mag2 / new2);
+  const bool rotate = mag2 != 0.0, rescale = new2 > 0.0;
+  return {rotate ? (rescale ? rx * keep : rx) : v.x, rotate ? (rescale ? ry * keep : ry) : v.y,
+          rotate ? (rescale ? rz * keep : rz) : v.z};
+}
+
 }  // namespace conedem

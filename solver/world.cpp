@@ -52,7 +52,7 @@ CONEDEM_PAIR_LAW_CLONES void pair_law(PairBatch& b, int m, double dt) {
   }
   // Relative velocity at the contact point (the middle of the overlap: a rigid motion of the pair
   // gives zero there), normal force, and the stored shear force turned with the contact plane
-  // (rotate_in_tangent_plane) up to its rescaling.
+  // (rotate_in_tangent_plane) and incremented by the tangential spring.
 #pragma omp simd
   for (int q = 0; q < m; ++q) {
     const double nx = b.dx[q], ny = b.dy[q], nz = b.dz[q];
@@ -62,10 +62,9 @@ CONEDEM_PAIR_LAW_CLONES void pair_law(PairBatch& b, int m, double dt) {
     const double ajx = -nx * sj, ajy = -ny * sj, ajz = -nz * sj;
     const double wix = b.wix[q], wiy = b.wiy[q], wiz = b.wiz[q];
     const double wjx = b.wjx[q], wjy = b.wjy[q], wjz = b.wjz[q];
-    // v_rel = (v_j + w_j x arm_j) - (v_i + w_i x arm_i)
-    const double vrx = (b.vjx[q] + (wjy * ajz - wjz * ajy)) - (b.vix[q] + (wiy * aiz - wiz * aiy));
-    const double vry = (b.vjy[q] + (wjz * ajx - wjx * ajz)) - (b.viy[q] + (wiz * aix - wix * aiz));
-    const double vrz = (b.vjz[q] + (wjx * ajy - wjy * ajx)) - (b.viz[q] + (wix * aiy - wiy * aix));
+    const Lane3 vr = lane_relative_velocity({b.vix[q], b.viy[q], b.viz[q]}, {wix, wiy, wiz}, {aix, aiy, aiz},
+                                            {b.vjx[q], b.vjy[q], b.vjz[q]}, {wjx, wjy, wjz}, {ajx, ajy, ajz});
+    const double vrx = vr.x, vry = vr.y, vrz = vr.z;
     const double vn = (vrx * nx + vry * ny) + vrz * nz;
     b.vtx[q] = vrx - vn * nx;
     b.vty[q] = vry - vn * ny;
@@ -74,39 +73,12 @@ CONEDEM_PAIR_LAW_CLONES void pair_law(PairBatch& b, int m, double dt) {
     double fn = b.kn[q] * overlap;
     if constexpr (kNormalDash) fn -= b.cn[q] * vn;
     b.fn[q] = fn;
-    const double fsx = b.sx[q], fsy = b.sy[q], fsz = b.sz[q];
     const double twist = 0.5 * (((wix + wjx) * nx + (wiy + wjy) * ny) + (wiz + wjz) * nz) * dt;
-    b.mag2[q] = (fsx * fsx + fsy * fsy) + fsz * fsz;
-    double rx = fsx + twist * (ny * fsz - nz * fsy);
-    double ry = fsy + twist * (nz * fsx - nx * fsz);
-    double rz = fsz + twist * (nx * fsy - ny * fsx);
-    const double along = (rx * nx + ry * ny) + rz * nz;
-    rx = rx - along * nx;
-    ry = ry - along * ny;
-    rz = rz - along * nz;
-    b.rx[q] = rx;
-    b.ry[q] = ry;
-    b.rz[q] = rz;
-    b.new2[q] = (rx * rx + ry * ry) + rz * rz;
-  }
-  // Rescale to the old magnitude, add the incremental spring.
-#pragma omp simd
-  for (int q = 0; q < m; ++q) {
-    const double mag2 = b.mag2[q], new2 = b.new2[q];
-    const double keep = std::sqrt(mag2 / new2);
-    const bool rescale = new2 > 0.0, rotate = mag2 != 0.0;
-    const double rx = b.rx[q], ry = b.ry[q], rz = b.rz[q];
-    const double kx = rx * keep, ky = ry * keep, kz = rz * keep;
-    double gx = rotate ? (rescale ? kx : rx) : b.sx[q];
-    double gy = rotate ? (rescale ? ky : ry) : b.sy[q];
-    double gz = rotate ? (rescale ? kz : rz) : b.sz[q];
+    const Lane3 g = lane_turned_in_tangent_plane({b.sx[q], b.sy[q], b.sz[q]}, {nx, ny, nz}, twist);
     const double ksdt = b.ks[q] * dt;
-    gx = gx - ksdt * b.vtx[q];
-    gy = gy - ksdt * b.vty[q];
-    gz = gz - ksdt * b.vtz[q];
-    b.sx[q] = gx;
-    b.sy[q] = gy;
-    b.sz[q] = gz;
+    b.sx[q] = g.x - ksdt * b.vtx[q];
+    b.sy[q] = g.y - ksdt * b.vty[q];
+    b.sz[q] = g.z - ksdt * b.vtz[q];
   }
   // Coulomb slip and the contact force.
 #pragma omp simd

@@ -32,7 +32,6 @@ struct PairBatch {
   alignas(64) double sx[kSize], sy[kSize], sz[kSize];
   // intermediate
   alignas(64) double ov[kSize], vtx[kSize], vty[kSize], vtz[kSize], fn[kSize];
-  alignas(64) double rx[kSize], ry[kSize], rz[kSize], mag2[kSize], new2[kSize];
   // out: force on j, torques on i (arm_i x f) and j (arm_j x f)
   alignas(64) double fx[kSize], fy[kSize], fz[kSize];
   alignas(64) double tix[kSize], tiy[kSize], tiz[kSize], tjx[kSize], tjy[kSize], tjz[kSize];

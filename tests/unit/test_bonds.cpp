@@ -5,6 +5,7 @@
 
 #include "solver/sample.hpp"
 #include "solver/world.hpp"
+#include "test_util.hpp"
 
 using namespace conedem;
 
@@ -25,12 +26,7 @@ BondLayerProps props(double kn, double ks, double sigma_c, double tau_c) {
 // Two kinematic spheres just touching (zero gap, so the linear contact carries nothing) joined by
 // one bond. The tests then prescribe their motion and read the bond's force and moments.
 World bonded_pair(const BondLayerProps& bp, double dt = 1e-6) {
-  World w;
-  w.params.gravity = Vec3::Zero();
-  w.params.local_damping = 0.0;
-  w.params.dt_auto = false;
-  w.params.dt_fixed_s = dt;
-  w.params.skin_m = 1e-4;
+  World w = test::gravity_free_world(0.0, dt);
   w.add_material({"ball", 2e6, 2e6, 0.5, 0.0});
   w.add_particle(Vec3(0, 0, 0), kR, 2650, 0);
   w.add_particle(Vec3(2 * kR, 0, 0), kR, 2650, 0);

@@ -64,12 +64,7 @@ double mean_ci(const PenetrationOutcome& o, double lo, double hi) {
 // container's side walls, which start `gap` clear of them: a 3 x 3 square grid in the box, a
 // hexagon around a centre sphere in the cylinder of radius 3 r.
 World servo_cell(bool box, double r, double kn, double gap) {
-  World w;
-  w.params.gravity = Vec3::Zero();
-  w.params.local_damping = 0.7;
-  w.params.dt_auto = false;
-  w.params.dt_fixed_s = 2e-6;
-  w.params.skin_m = 2e-4;
+  World w = test::gravity_free_world(0.7, 2e-6, 2e-4);
   // Frictionless: no tangential force locked in while the walls close in, so the walls carry the
   // rows' forces alone.
   w.add_material({"ball", kn, kn, 0.0, 0.0});
@@ -167,12 +162,7 @@ TEST_CASE("rolling resistance: a pressed pair's relative rolling stops at the ra
   // the relative rotation, so w_rel(t) = w0 - M (1/I1 + 1/I2) t until it is zero, then zero;
   // the total angular momentum is conserved throughout.
   const double kn = 2e6, r1 = 0.004, r2 = 0.006, rho = 2500, force = 5.0, mu_r = 0.2, w0 = 40.0;
-  World w;
-  w.params.gravity = Vec3::Zero();
-  w.params.local_damping = 0.0;
-  w.params.dt_auto = false;
-  w.params.dt_fixed_s = 2e-7;
-  w.params.skin_m = 1e-4;
+  World w = test::gravity_free_world(0.0, 2e-7);
   w.add_material({"ball", kn, kn, 0.0, mu_r});
   const double overlap = force / (kn / 2);
   w.add_particle(Vec3(0, 0, 0), r1, rho, 0);
@@ -201,12 +191,7 @@ TEST_CASE("suction pulls a touching pair to the overlap s pi R*^2 / k", "[effect
   // series contact spring kn / 2 at the overlap delta = s pi R*^2 / (kn / 2). Local damping
   // brings them to rest there; the pull is internal, so the centre of mass does not move.
   const double kn = 2e6, r1 = 0.003, r2 = 0.0045, rho = 2500, s = 1e5;
-  World w;
-  w.params.gravity = Vec3::Zero();
-  w.params.local_damping = 0.7;
-  w.params.dt_auto = false;
-  w.params.dt_fixed_s = 2e-7;
-  w.params.skin_m = 1e-4;
+  World w = test::gravity_free_world(0.7, 2e-7);
   Material soil{"ball", kn, kn, 0.5, 0.0};
   soil.suction_pa = s;
   w.add_material(soil);
@@ -238,12 +223,8 @@ TEST_CASE("tool adhesion raises a wall contact's slip limit by c_a 2 pi R delta"
   const double adhesive_limit = mu * force + ca * 2 * M_PI * r * overlap;
   const double pull = 0.5 * (mu * force + adhesive_limit);
   for (const double adhesion : {0.0, ca}) {
-    World w;
-    w.params.gravity = Vec3::Zero();
-    w.params.local_damping = 0.7;  // no overshoot of the tangential spring past the limit
-    w.params.dt_auto = false;
-    w.params.dt_fixed_s = 2e-7;
-    w.params.skin_m = 1e-4;
+    // Damped: no overshoot of the tangential spring past the limit.
+    World w = test::gravity_free_world(0.7, 2e-7);
     w.add_material({"ball", kn, kn, mu, 0.0});
     w.add_material({"tool", kn, kn, mu, 0.0, adhesion});
     w.add_wall(make_plane("plate", Vec3::Zero(), Vec3::UnitZ(), 1));

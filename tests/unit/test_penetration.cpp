@@ -72,12 +72,7 @@ TEST_CASE("a cone pressed onto one fixed sphere gives the analytic force along t
   // Reference: linear contact with overlap delta = r - d_perp, where d_perp = |rho cos(a) - z sin(a)|
   // is the distance of the centre to the generator line, force kn delta along the face normal
   // (cos a, -sin a) in the meridian plane; axial component kn delta sin(a). CI = F_z / A.
-  World w;
-  w.params.gravity = Vec3::Zero();
-  w.params.local_damping = 0.0;
-  w.params.dt_auto = false;
-  w.params.dt_fixed_s = 1e-6;
-  w.params.skin_m = 1e-4;
+  World w = test::gravity_free_world(0.0, 1e-6);
   w.add_material({"soil", 2e6, 2e6, 0.5, 0.0});
   w.add_material({"container", 2e6, 2e6, 0.5, 0.0});
   w.add_material({"tool", 2e6, 2e6, 0.0, 0.0});  // frictionless: the force is purely normal
