@@ -6,6 +6,7 @@ target_link_libraries(conedem_tests PRIVATE conedem_server Catch2::Catch2)
 target_compile_definitions(conedem_tests PRIVATE
   CONEDEM_TEST_DATA_DIR="${PROJECT_SOURCE_DIR}/tests/data"
   CONEDEM_SHARED_DIR="${PROJECT_SOURCE_DIR}/../shared"
+  CONEDEM_EXAMPLES_DIR="${PROJECT_SOURCE_DIR}/examples"
   CONEDEM_BINARY="$<TARGET_FILE:conedem>")
 # The CLI tests run the built executable.
 add_dependencies(conedem_tests conedem)

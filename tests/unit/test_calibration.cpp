@@ -19,6 +19,7 @@
 
 #include "db/store.hpp"
 #include "optimizer/calibration.hpp"
+#include "optimizer/diagnosis.hpp"
 #include "solver/output.hpp"
 #include "solver/penetration.hpp"
 
@@ -626,4 +627,29 @@ TEST_CASE("conedem calibrate: bad spec exits 2 naming the field, killed with SIG
   CHECK(run_cli("calibrate --resume 7" + common, dir + "/none.log") == 2);
   CHECK(run_cli("runs show 7 --db " + dir + "/runs.db", dir + "/none2.log") == 2);
   fs::remove_all(dir);
+}
+
+TEST_CASE("every example config in examples/ is accepted by the command it is written for", "[calibration][examples]") {
+  // The docs' measured runs point at these files: a renamed key or a tightened bound must not
+  // leave a documented command failing. Reference: the same validation the CLI applies.
+  int n = 0;
+  for (const auto& entry : fs::directory_iterator(CONEDEM_EXAMPLES_DIR)) {
+    if (entry.path().extension() != ".json") continue;
+    INFO(entry.path().string());
+    std::ifstream in(entry.path());
+    const json j = json::parse(in);
+    if (j.contains("diagnosis")) {
+      const Scenario s = diagnosis_scenario_from_json(j);
+      CHECK_NOTHROW(validate_penetration(s));
+      CHECK_NOTHROW(diagnosis_spec_from_scenario(s));
+    } else if (j.contains("calibration")) {
+      const Scenario s = calibration_scenario_from_json(j);
+      CHECK_NOTHROW(validate_penetration(s));
+      CHECK(calibration_spec_from_scenario(s).size() > 0);
+    } else {
+      CHECK_NOTHROW(scenario_from_json(j));
+    }
+    ++n;
+  }
+  CHECK(n >= 3);
 }
