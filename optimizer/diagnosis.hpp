@@ -67,6 +67,18 @@ double chi_square_upper(double x, double dof);
 // Lag-1 correlation of replicate deviations from their per-depth mean, pooled, in [0, 0.9].
 double pooled_lag1_correlation(const std::vector<std::vector<double>>& replicate_profiles);
 
+// The simulated seed-to-seed spread per depth from R replicate profiles of n depths. Each
+// depth's own sample sd has R - 1 degrees of freedom (one for two replicates: often far too
+// small); the spread is also pooled over the depths under var_k = c2 m_k (m_k the replicates'
+// mean CI, the variance of a sum of many discrete failures growing like its mean), with
+// n (R - 1) degrees of freedom. sd_k = max(own, pooled); all zero for fewer than two replicates.
+struct SimulatedSpread {
+  std::vector<double> mean_mpa, replicate_sd_mpa, pooled_sd_mpa, sd_mpa;
+  double c2_mpa = 0.0;  // pooled variance per MPa of mean CI
+  double dof = 0.0;     // degrees of freedom of c2
+};
+SimulatedSpread simulated_spread(const std::vector<std::vector<double>>& replicate_profiles, size_t n_depths);
+
 struct DiagnosisCallbacks {
   SimulateFn simulate;  // a surrogate for the DEM (tests); empty: the DEM
   std::function<void(const std::string&)> log;

@@ -84,6 +84,37 @@ TEST_CASE("pooled lag-1 correlation recovers the rho of AR(1) replicate profiles
   CHECK(pooled_lag1_correlation(reps) == Approx(0.6).margin(0.03));
 }
 
+TEST_CASE("simulated spread: pooled over depths as var = c2 mean, never below a depth's own", "[diagnosis][analytic]") {
+  // Two replicates by hand: depth 1 equal in both (own sd 0), the others apart.
+  // Reference: c2 = sum of squared deviations / sum of (R - 1) means, by hand.
+  const std::vector<std::vector<double>> two = {{1.0, 2.0, 3.0}, {1.2, 2.0, 2.6}};
+  const SimulatedSpread s2 = simulated_spread(two, 3);
+  // deviations: 0.1^2 * 2, 0, 0.2^2 * 2; means 1.1, 2.0, 2.8
+  const double c2 = (0.02 + 0.0 + 0.08) / (1.1 + 2.0 + 2.8);
+  CHECK(s2.c2_mpa == Approx(c2).epsilon(1e-12));
+  CHECK(s2.dof == 3.0);
+  CHECK(s2.replicate_sd_mpa[1] == 0.0);
+  CHECK(s2.sd_mpa[1] == Approx(std::sqrt(c2 * 2.0)).epsilon(1e-12));  // pooled where its own is 0
+  CHECK(s2.sd_mpa[2] == Approx(std::sqrt(0.08)).epsilon(1e-12));      // its own where that is larger
+  // Many replicates of a process whose variance is c2 times its mean recover c2.
+  Rng rng(5);
+  auto normal = [&] {
+    const double u1 = std::max(1e-300, rng.uniform()), u2 = rng.uniform();
+    return std::sqrt(-2 * std::log(u1)) * std::cos(2 * M_PI * u2);
+  };
+  const double c2_true = 0.09;  // sd 0.3 sqrt(CI), as the DEM's replicates show
+  std::vector<std::vector<double>> reps(1000, std::vector<double>(8));  // c2 to about 1.6 %
+  for (auto& r : reps)
+    for (size_t k = 0; k < r.size(); ++k) {
+      const double mean = 0.2 + 0.2 * k;
+      r[k] = mean + std::sqrt(c2_true * mean) * normal();
+    }
+  const SimulatedSpread many = simulated_spread(reps, 8);
+  CHECK(many.c2_mpa == Approx(c2_true).epsilon(0.05));
+  // Fewer than two replicates: no spread at all.
+  CHECK(simulated_spread({{1.0, 2.0}}, 2).sd_mpa == std::vector<double>{0.0, 0.0});
+}
+
 TEST_CASE("gap test: whitened chi-square, flagged intervals with sign and size", "[diagnosis][analytic]") {
   const std::vector<double> depth = {0.01, 0.02, 0.03, 0.04, 0.05, 0.06};
   const std::vector<double> sim = {1, 1, 1, 1, 1, 1}, sigma = {0.1, 0.1, 0.1, 0.1, 0.1, 0.1};
