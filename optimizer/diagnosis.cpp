@@ -121,28 +121,24 @@ double chi_square_upper(double x, double dof) {
 
 SimulatedSpread simulated_spread(const std::vector<std::vector<double>>& reps, size_t n) {
   SimulatedSpread out;
-  out.mean_mpa.assign(n, 0.0);
   out.replicate_sd_mpa.assign(n, 0.0);
-  out.pooled_sd_mpa.assign(n, 0.0);
   out.sd_mpa.assign(n, 0.0);
   if (reps.size() < 2) return out;
   const double r = static_cast<double>(reps.size());
+  std::vector<double> mean(n, 0.0);
   double ss = 0.0, scale = 0.0;
   for (size_t k = 0; k < n; ++k) {
-    double m = 0.0, v = 0.0;
-    for (const auto& p : reps) m += p.at(k) / r;
-    for (const auto& p : reps) v += (p[k] - m) * (p[k] - m);
-    out.mean_mpa[k] = m;
+    double v = 0.0;
+    for (const auto& p : reps) mean[k] += p.at(k) / r;
+    for (const auto& p : reps) v += (p[k] - mean[k]) * (p[k] - mean[k]);
     out.replicate_sd_mpa[k] = std::sqrt(v / (r - 1.0));
     ss += v;
-    scale += (r - 1.0) * std::max(m, 0.0);
+    scale += (r - 1.0) * std::max(mean[k], 0.0);
   }
   out.c2_mpa = scale > 0.0 ? ss / scale : 0.0;
   out.dof = static_cast<double>(n) * (r - 1.0);
-  for (size_t k = 0; k < n; ++k) {
-    out.pooled_sd_mpa[k] = std::sqrt(out.c2_mpa * std::max(out.mean_mpa[k], 0.0));
-    out.sd_mpa[k] = std::max(out.replicate_sd_mpa[k], out.pooled_sd_mpa[k]);
-  }
+  for (size_t k = 0; k < n; ++k)
+    out.sd_mpa[k] = std::max(out.replicate_sd_mpa[k], std::sqrt(out.c2_mpa * std::max(mean[k], 0.0)));
   return out;
 }
 
@@ -415,8 +411,6 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
   // A few replicates estimate each depth's spread poorly: pooled over the depths as well.
   const SimulatedSpread spread = simulated_spread(reps, n);
   const std::vector<double>& sim_sd = spread.sd_mpa;
-  const std::vector<double>& rep_sd = spread.replicate_sd_mpa;
-  const double spread_c2 = spread.c2_mpa;
   std::vector<double> sigma(n);
   // A few probes' sd is a poor estimate where readings are few or clipped at zero (shallow
   // depths): it is floored at the objective's sd_floor_mpa before it becomes a standard error.
@@ -682,13 +676,13 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
   for (size_t k = 0; k < n; ++k)
     profile.push_back({{"depth_m", depth[k]},      {"field_mpa", field[k]},      {"field_sd_mpa", sd[k]},
                        {"field_n", n_probes[k]},   {"sim_mpa", sim0[k]},         {"sim_sd_mpa", sim_sd[k]},
-                       {"replicate_sd_mpa", rep_sd[k]}, {"sigma_mpa", sigma[k]},    {"residual_mpa", gap.residual_mpa[k]}, {"z", gap.z[k]}});
+                       {"replicate_sd_mpa", spread.replicate_sd_mpa[k]}, {"sigma_mpa", sigma[k]},    {"residual_mpa", gap.residual_mpa[k]}, {"z", gap.z[k]}});
   json report{{"verdict", verdict},
               {"flagged_intervals", gap.flagged},
               {"candidates", candidates},
               {"gap_test", {{"q_whitened", gap.q_white}, {"dof", gap.dof}, {"p_value", gap.p_value},
                             {"alpha", dspec.alpha}, {"significant", gap.significant}, {"rho", rho},
-                            {"spread_c2_mpa", spread_c2}, {"spread_dof", spread.dof}}},
+                            {"spread_c2_mpa", spread.c2_mpa}, {"spread_dof", spread.dof}}},
               {"base", {{"parameters", base["best"]["parameters"]}, {"objective", base["best"]["objective"]},
                         {"rms_z", rms0}, {"mare_pct", mare0}, {"criterion", bic0}, {"held_out_error", cv0}}},
               {"profile", profile},

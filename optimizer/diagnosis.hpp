@@ -73,7 +73,7 @@ double pooled_lag1_correlation(const std::vector<std::vector<double>>& replicate
 // mean CI, the variance of a sum of many discrete failures growing like its mean), with
 // n (R - 1) degrees of freedom. sd_k = max(own, pooled); all zero for fewer than two replicates.
 struct SimulatedSpread {
-  std::vector<double> mean_mpa, replicate_sd_mpa, pooled_sd_mpa, sd_mpa;
+  std::vector<double> replicate_sd_mpa, sd_mpa;  // each depth's own sd, and the one used
   double c2_mpa = 0.0;  // pooled variance per MPa of mean CI
   double dof = 0.0;     // degrees of freedom of c2
 };

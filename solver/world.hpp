@@ -209,8 +209,6 @@ class World {
   void run_sweep();
   template <bool kNormalDash, bool kShearDash, bool kExtras>
   void sweep_partition(int t);
-  // One bond's law: false when it is broken (now or before). Force on j f_j (on i: -f_j), torques.
-
   void integrate_range(int t, int32_t i0, int32_t i1, bool add_spill);
   void force_sweep();
   void plan();
