@@ -138,24 +138,25 @@ CONEDEM_BOND_LAW_CLONES void bond_law(BondBatch& b, int m, double dt, double bet
     const double wjx = b.wjx[q], wjy = b.wjy[q], wjz = b.wjz[q];
     const Lane3 vr = lane_relative_velocity({b.vix[q], b.viy[q], b.viz[q]}, {wix, wiy, wiz}, {aix, aiy, aiz},
                                             {b.vjx[q], b.vjy[q], b.vjz[q]}, {wjx, wjy, wjz}, {ajx, ajy, ajz});
-    const double vrx = vr.x, vry = vr.y, vrz = vr.z;
-    const double vn = (vrx * nx + vry * ny) + vrz * nz;
-    b.vtx[q] = vrx - vn * nx;
-    b.vty[q] = vry - vn * ny;
-    b.vtz[q] = vrz - vn * nz;
-    const double wrx = wjx - wix, wry = wjy - wiy, wrz = wjz - wiz;
-    const double twist = (wrx * nx + wry * ny) + wrz * nz;
+    const Lane3 n{nx, ny, nz};
+    const double vn = lane_dot(vr, n);
+    const Lane3 vt = lane_less_along(vr, n, vn);
+    b.vtx[q] = vt.x;
+    b.vty[q] = vt.y;
+    b.vtz[q] = vt.z;
+    const Lane3 wr{wjx - wix, wjy - wiy, wjz - wiz};
+    const double twist = lane_dot(wr, n);
+    const Lane3 wb = lane_less_along(wr, n, twist);
     b.wtw[q] = twist;
-    b.wbx[q] = wrx - twist * nx;
-    b.wby[q] = wry - twist * ny;
-    b.wbz[q] = wrz - twist * nz;
+    b.wbx[q] = wb.x;
+    b.wby[q] = wb.y;
+    b.wbz[q] = wb.z;
     const double rb = b.rb[q];
     const double area = M_PI * rb * rb;
     b.area[q] = area;
     b.inertia[q] = 0.25 * M_PI * rb * rb * rb * rb;
     b.polar[q] = 0.5 * M_PI * rb * rb * rb * rb;
-    const double sx = wix + wjx, sy = wiy + wjy, sz = wiz + wjz;
-    b.spin[q] = 0.5 * ((sx * nx + sy * ny) + sz * nz) * dt;
+    b.spin[q] = 0.5 * lane_dot({wix + wjx, wiy + wjy, wiz + wjz}, n) * dt;
     b.fn[q] = b.fn[q] + b.kn[q] * area * vn * dt;
   }
   // The shear force and the bending moment turn with the bond plane, then take their increments.

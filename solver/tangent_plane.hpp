@@ -30,6 +30,13 @@ inline Lane3 lane_cross(const Lane3& a, const Lane3& b) {
   return {a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x};
 }
 
+inline double lane_dot(const Lane3& a, const Lane3& b) { return (a.x * b.x + a.y * b.y) + a.z * b.z; }
+
+// v less `along` times the unit normal n: with along = lane_dot(v, n), v's part in the plane.
+inline Lane3 lane_less_along(const Lane3& v, const Lane3& n, double along) {
+  return {v.x - along * n.x, v.y - along * n.y, v.z - along * n.z};
+}
+
 // Velocity of j's surface point relative to i's at the contact: (v_j + w_j x a_j) - (v_i + w_i x a_i).
 inline Lane3 lane_relative_velocity(const Lane3& vi, const Lane3& wi, const Lane3& ai, const Lane3& vj,
                                     const Lane3& wj, const Lane3& aj) {
@@ -39,18 +46,15 @@ inline Lane3 lane_relative_velocity(const Lane3& vi, const Lane3& wi, const Lane
 
 // rotate_in_tangent_plane, branch-free: both sides of its conditions computed, one selected.
 inline Lane3 lane_turned_in_tangent_plane(const Lane3& v, const Lane3& n, double twist_angle) {
-  const double mag2 = (v.x * v.x + v.y * v.y) + v.z * v.z;
+  const double mag2 = lane_dot(v, v);
   const Lane3 c = lane_cross(n, v);
-  double rx = v.x + twist_angle * c.x, ry = v.y + twist_angle * c.y, rz = v.z + twist_angle * c.z;
-  const double along = (rx * n.x + ry * n.y) + rz * n.z;
-  rx = rx - along * n.x;
-  ry = ry - along * n.y;
-  rz = rz - along * n.z;
-  const double new2 = (rx * rx + ry * ry) + rz * rz;
+  const Lane3 turned{v.x + twist_angle * c.x, v.y + twist_angle * c.y, v.z + twist_angle * c.z};
+  const Lane3 r = lane_less_along(turned, n, lane_dot(turned, n));
+  const double new2 = lane_dot(r, r);
   const double keep = std::sqrt(mag2 / new2);
   const bool rotate = mag2 != 0.0, rescale = new2 > 0.0;
-  return {rotate ? (rescale ? rx * keep : rx) : v.x, rotate ? (rescale ? ry * keep : ry) : v.y,
-          rotate ? (rescale ? rz * keep : rz) : v.z};
+  return {rotate ? (rescale ? r.x * keep : r.x) : v.x, rotate ? (rescale ? r.y * keep : r.y) : v.y,
+          rotate ? (rescale ? r.z * keep : r.z) : v.z};
 }
 
 }  // namespace conedem

@@ -64,16 +64,16 @@ CONEDEM_PAIR_LAW_CLONES void pair_law(PairBatch& b, int m, double dt) {
     const double wjx = b.wjx[q], wjy = b.wjy[q], wjz = b.wjz[q];
     const Lane3 vr = lane_relative_velocity({b.vix[q], b.viy[q], b.viz[q]}, {wix, wiy, wiz}, {aix, aiy, aiz},
                                             {b.vjx[q], b.vjy[q], b.vjz[q]}, {wjx, wjy, wjz}, {ajx, ajy, ajz});
-    const double vrx = vr.x, vry = vr.y, vrz = vr.z;
-    const double vn = (vrx * nx + vry * ny) + vrz * nz;
-    b.vtx[q] = vrx - vn * nx;
-    b.vty[q] = vry - vn * ny;
-    b.vtz[q] = vrz - vn * nz;
+    const double vn = lane_dot(vr, {nx, ny, nz});
+    const Lane3 vt = lane_less_along(vr, {nx, ny, nz}, vn);
+    b.vtx[q] = vt.x;
+    b.vty[q] = vt.y;
+    b.vtz[q] = vt.z;
     // Normal part: linear spring (never tensile) + optional dashpot.
     double fn = b.kn[q] * overlap;
     if constexpr (kNormalDash) fn -= b.cn[q] * vn;
     b.fn[q] = fn;
-    const double twist = 0.5 * (((wix + wjx) * nx + (wiy + wjy) * ny) + (wiz + wjz) * nz) * dt;
+    const double twist = 0.5 * lane_dot({wix + wjx, wiy + wjy, wiz + wjz}, {nx, ny, nz}) * dt;
     const Lane3 g = lane_turned_in_tangent_plane({b.sx[q], b.sy[q], b.sz[q]}, {nx, ny, nz}, twist);
     const double ksdt = b.ks[q] * dt;
     b.sx[q] = g.x - ksdt * b.vtx[q];
