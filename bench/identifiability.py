@@ -28,19 +28,8 @@ import sys
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
-# The calibration tests' tiny model (tests/unit/test_calibration.cpp): top 0.015 m weak bonds.
-MODEL = {
-    "container": {"shape": "box", "side_m": 0.05, "height_m": 0.06},
-    "particles": {"radius_min_m": 0.0025, "radius_max_m": 0.0035},
-    "settle": {"ratio_target": 0.01},
-    "layers": [
-        {"bottom_depth_m": 0.015, "bond_kn_pa_m": 4e10, "bond_ks_pa_m": 4e10,
-         "bond_tensile_strength_pa": 3e5, "bond_shear_strength_pa": 3e5},
-        {"bottom_depth_m": 10.0, "bond_kn_pa_m": 4e10, "bond_ks_pa_m": 4e10,
-         "bond_tensile_strength_pa": 8e5, "bond_shear_strength_pa": 8e5}],
-    "penetration": {"velocity_m_s": 0.3, "comparison_step_m": 0.005, "depth_m": 0.04},
-    "output": {"vtu": False},
-}
+# The calibration tests' tiny model: top 0.015 m weak bonds (shared with tests/unit/test_calibration.cpp).
+MODEL_FILE = os.path.join(REPO, "examples", "tiny_two_layer_model.json")
 
 # parameter -> (factor of the step, how to apply a factor f to the model)
 def scale_strength(layer):
@@ -105,7 +94,8 @@ def main():
     args = ap.parse_args()
     if args.seeds < 2:
         sys.exit("--seeds must be >= 2 (the spread needs two packings)")
-    model = copy.deepcopy(MODEL)
+    with open(MODEL_FILE) as f:
+        model = json.load(f)
     model["penetration"]["depth_m"] = args.depth
     seeds = list(range(1, args.seeds + 1))
 

@@ -43,22 +43,13 @@ std::string shared_cache() {
   return p.string();
 }
 
-// The tiny two-layer model: top 0.015 m with weak bonds, stronger below.
+// The tiny two-layer model (examples/tiny_two_layer_model.json, shared with
+// bench/identifiability.py): top 0.015 m with weak bonds, stronger below.
 json tiny_model(double depth_m) {
-  return json::parse(R"({
-    "seed": 1,
-    "container": {"shape": "box", "side_m": 0.05, "height_m": 0.06},
-    "particles": {"radius_min_m": 0.0025, "radius_max_m": 0.0035},
-    "settle": {"ratio_target": 0.01},
-    "layers": [
-      {"bottom_depth_m": 0.015, "bond_kn_pa_m": 4e10, "bond_ks_pa_m": 4e10,
-       "bond_tensile_strength_pa": 3e5, "bond_shear_strength_pa": 3e5},
-      {"bottom_depth_m": 10.0, "bond_kn_pa_m": 4e10, "bond_ks_pa_m": 4e10,
-       "bond_tensile_strength_pa": 8e5, "bond_shear_strength_pa": 8e5}],
-    "penetration": {"velocity_m_s": 0.3, "comparison_step_m": 0.005, "depth_m": )" +
-                     std::to_string(depth_m) + R"(},
-    "output": {"vtu": false}
-  })");
+  std::ifstream in(CONEDEM_EXAMPLES_DIR "/tiny_two_layer_model.json");
+  json j = json::parse(in);
+  j["penetration"]["depth_m"] = depth_m;
+  return j;
 }
 
 // A valid spec to mutate in the validation cases.
