@@ -80,7 +80,7 @@ json run_blindcheck(const Scenario& s, const BlindCheckOptions& opt, const RunCo
   const SimulateFn sim = simulate;
   const std::string cache = sample_cache_dir.empty() && !ctx.out_dir.empty() ? ctx.out_dir + "/sample_cache" : sample_cache_dir;
   json cases = json::array();
-  int correct = 0, none_cases = 0, false_pos = 0, identifiable_cases = 0, identifiable_correct = 0;
+  int correct = 0, correct_with_base_class = 0, none_cases = 0, false_pos = 0, identifiable_cases = 0, identifiable_correct = 0;
   std::vector<double> overlaps, param_err, shrinks;
   for (int c = 0; c < opt.cases; ++c) {
     if (ctx.cancel && ctx.cancel->load()) throw Cancelled();
@@ -136,6 +136,13 @@ json run_blindcheck(const Scenario& s, const BlindCheckOptions& opt, const RunCo
       ok = std::find(v["effects"].begin(), v["effects"].end(), truth) != v["effects"].end();
     }
     correct += ok;
+    // The report may also say that no profile of this kind tells the truth from a change of the
+    // base parameters (verdict none, the truth listed as indistinguishable from the base): a class
+    // {no effect, those effects} that holds the truth. Scored apart from the strict top-1.
+    bool in_base_class = false;
+    if (truth != "none" && v["kind"] == "none" && v.contains("indistinguishable_from_base"))
+      for (const auto& e : v["indistinguishable_from_base"]) in_base_class = in_base_class || e == truth;
+    correct_with_base_class += ok || in_base_class;
     // Whether this profile can show the truth at all: not when the base parameters reproduce
     // its signature (the diagnosis reports such effects as indistinguishable from the base).
     bool identifiable = true;
@@ -146,7 +153,7 @@ json run_blindcheck(const Scenario& s, const BlindCheckOptions& opt, const RunCo
       identifiable_correct += identifiable && ok;
     }
     json row{{"case", c}, {"truth", truth}, {"settings", json::object()}, {"verdict", v}, {"correct", ok},
-             {"identifiable", identifiable}, {"base_parameters", parameters_json(spec, base_values)}};
+             {"in_base_class", in_base_class}, {"identifiable", identifiable}, {"base_parameters", parameters_json(spec, base_values)}};
     for (const auto& [k, x] : settings) row["settings"][k] = x;
     if (truth != "none") {
       std::set<double> flagged;
@@ -185,6 +192,7 @@ json run_blindcheck(const Scenario& s, const BlindCheckOptions& opt, const RunCo
   json out{{"cases", cases},
            {"n_cases", opt.cases},
            {"top1_rate", static_cast<double>(correct) / opt.cases},
+           {"top1_rate_with_base_class", static_cast<double>(correct_with_base_class) / opt.cases},
            {"false_positive_rate", none_cases ? json(static_cast<double>(false_pos) / none_cases) : json(nullptr)},
            // Effect cases whose signature the base parameters cannot reproduce, and the top-1
            // rate among them.

@@ -227,11 +227,22 @@ TEST_CASE("blind check on the stand-in: identifiable effects found, no false pos
   CHECK(r["top1_rate_identifiable"].get<double>() >= 0.8);
   REQUIRE(r["no_effect_cases"].get<int>() >= 1);
   CHECK(r["false_positive_rate"].get<double>() <= 0.1);
-  // Every case names its hidden truth and the verdict it got.
+  // Every case names its hidden truth and the verdict it got. A case credited to the class of
+  // effects the base reproduces is a miss of the strict score whose report listed the truth as
+  // indistinguishable from the base, and so a truth the profile could not identify.
+  int with_class = 0;
   for (const auto& c : r["cases"]) {
     CHECK(c["truth"].is_string());
     CHECK(c["verdict"]["kind"].is_string());
+    if (c["in_base_class"] == true) {
+      CHECK(c["correct"] == false);
+      CHECK(c["identifiable"] == false);
+      CHECK(c["verdict"]["kind"] == "none");
+    }
+    with_class += c["correct"] == true || c["in_base_class"] == true;
   }
+  CHECK(r["top1_rate_with_base_class"].get<double>() == Approx(with_class / 15.0));
+  CHECK(r["top1_rate_with_base_class"].get<double>() >= r["top1_rate"].get<double>());
 }
 
 TEST_CASE("conedem diagnose: report.json with the interface names, the run stored, bad input exits 2", "[diagnosis][cli]") {
