@@ -265,15 +265,6 @@ TEST_CASE("each effect changes a small penetration run in its documented directi
   const PenetrationOutcome graded = run(gradient);
   CHECK(mean_ci(graded, 0.02, 0.03) > 1.2 * mean_ci(plain, 0.02, 0.03));
 
-  // Soil-metal friction 0 -> 1 with adhesion: the friction on the cone's face adds
-  // mu cos(30 deg) / sin(30 deg) = 1.7 times the normal part to its axial force.
-  Scenario tool = base;
-  tool.penetration.tool_friction = 0.0;
-  const PenetrationOutcome smooth = run(tool);
-  tool.effects.tool_interface = {true, 1.0, 50.0};
-  const PenetrationOutcome sticky = run(tool);
-  CHECK(mean_ci(sticky, 0.015, 0.03) > 1.3 * mean_ci(smooth, 0.015, 0.03));
-
   // Rolling resistance: grains that cannot roll resist the cone more.
   Scenario rolling = base;
   rolling.effects.rolling_resistance = {true, 0.5};
@@ -285,6 +276,35 @@ TEST_CASE("each effect changes a small penetration run in its documented directi
   moist.effects.moisture_suction = {true, 200.0};
   const PenetrationOutcome wet = run(moist);
   CHECK(mean_ci(wet, 0.015, 0.03) > 1.1 * mean_ci(plain, 0.015, 0.03));
+  fs::remove_all(cache);
+}
+
+TEST_CASE("the tool interface raises CI on a small penetration run, on average over packings", "[effects][penetration]") {
+  // Soil-metal friction 0 -> 1 with 50 kPa adhesion: the friction on the cone's face adds up to
+  // mu cos(30 deg) / sin(30 deg) = 1.7 times the normal part to its axial force. The cone meets
+  // a handful of grains on this 800-particle model, so one packing does not show it reliably:
+  // the ratio over 0.015-0.03 m measured 1.54, 1.44, 1.11, 1.72, 1.36, 0.86, 1.52, 1.36 on
+  // packing seeds 1-8 (mean 1.36, sd 0.26). The mean over four packings (seeds 4-7) has a
+  // standard error of about 0.13; the check asks for 1.1, two of them below the mean.
+  namespace fs = std::filesystem;
+  const std::string cache = scratch_cache("tool_interface");
+  double sum_ratio = 0.0;
+  const int packings = 4;
+  std::ostringstream seen;
+  for (int k = 0; k < packings; ++k) {
+    Scenario tool = small_penetration_case();
+    tool.seed += k;
+    tool.penetration.tool_friction = 0.0;
+    const PenetrationOutcome smooth = run_penetration(tool, RunContext{}, {}, cache);
+    tool.effects.tool_interface = {true, 1.0, 50.0};
+    const PenetrationOutcome sticky = run_penetration(tool, RunContext{}, {}, cache);
+    CHECK(sticky.summary["sample_from_cache"] == true);  // the same packing
+    const double ratio = mean_ci(sticky, 0.015, 0.03) / mean_ci(smooth, 0.015, 0.03);
+    seen << " seed " << tool.seed << ": " << ratio;
+    sum_ratio += ratio;
+  }
+  INFO("ratios:" << seen.str());
+  CHECK(sum_ratio / packings > 1.1);
   fs::remove_all(cache);
 }
 
