@@ -334,25 +334,36 @@ TEST_CASE("objective is identical for identical parameters and seeds (common ran
   CHECK(r4.profile.ci_mpa != r1.profile.ci_mpa);
 }
 
-TEST_CASE("identifiability: a synthetic target's bottom-layer bond strength is recovered within 10 %",
+TEST_CASE("identifiability: a synthetic target's bottom-layer bond strength is recovered within 25 %",
           "[calibration][dem]") {
   // Reference: the target is the solver's own profile at known parameters (two layers,
-  // strengths 3e5 / 8e5 Pa, bond stiffness 4e10 Pa/m) on the calibration seed, so the
-  // objective is exactly 0 there. CI budget: the strongest-signal parameter (the bottom
-  // layer's strength) from a start 35 % low, LN_SBPLX with at most 8 evaluations. The full
-  // three-parameter recovery is a documented run in docs/calibration.md.
-  const Scenario truth = scenario_from_json(tiny_model(0.03));
+  // strengths 3e5 / 8e5 Pa, bond stiffness 4e10 Pa/m), averaged over the four packings that
+  // every evaluation also uses, so the objective is exactly 0 at the truth. Budget: the
+  // strongest-signal parameter (the bottom layer's strength) from a start 35 % low, LN_SBPLX
+  // with at most 8 evaluations. Why four packings and 25 %: bond breakage is chaotic, so away
+  // from the truth the objective carries the packing noise of the profile. With one packing the
+  // same search ended 7, 25, 14, 25, 35 and 25 % off on packing seeds 1-6 (one never left its
+  // start); with four per evaluation 0.4, 7 and 20 % on seeds 1-4, 5-8 and 9-12
+  // (docs/calibration.md, "Identifiability, honestly").
+  const std::vector<int> seeds = {1, 2, 3, 4};
   RunContext none;
   const std::vector<double> depths = comparison_depths(0.005, 0.03);
-  const PenetrationOutcome target = run_penetration(truth, none, depths, shared_cache());
-  const MeasuredProfile data = profile_of(target.binned.depth_m, target.binned.ci_mpa);
+  std::vector<double> target_ci(depths.size(), 0.0);
+  for (const int seed : seeds) {
+    json t = tiny_model(0.03);
+    t["seed"] = seed;
+    const PenetrationOutcome target = run_penetration(scenario_from_json(t), none, depths, shared_cache());
+    REQUIRE(target.binned.ci_mpa.size() == depths.size());
+    for (size_t k = 0; k < depths.size(); ++k) target_ci[k] += target.binned.ci_mpa[k] / seeds.size();
+  }
+  const MeasuredProfile data = profile_of(depths, target_ci);
 
   json j = tiny_model(0.03);
   j["calibration"] = json::parse(R"({
     "parameters": [{"name": "bond_strength", "layer": 1, "lower": 3e5, "upper": 2e6, "log": true, "start": 5.2e5}],
     "global": null,
     "local": {"algorithm": "LN_SBPLX", "max_evals": 8, "initial_step": 0.15, "xtol_rel": 0.01},
-    "max_evals": 8, "replicates": 0
+    "max_evals": 8, "replicates": 0, "seeds": [1, 2, 3, 4]
   })");
   const Scenario s = calibration_scenario_from_json(j);
   RunStore store(":memory:");
@@ -361,7 +372,7 @@ TEST_CASE("identifiability: a synthetic target's bottom-layer bond strength is r
   INFO(summary.dump(1));
   REQUIRE(summary["status"] == "completed");
   const double found = summary["best"]["parameters"]["bond_strength[1]"].get<double>();
-  CHECK(std::abs(found / 8e5 - 1.0) < 0.10);
+  CHECK(std::abs(found / 8e5 - 1.0) < 0.25);
   CHECK(summary["evaluations"]["new"].get<int>() <= 8);
   CHECK(store.count_iterations(run.id) == summary["evaluations"]["total_stored"].get<int>());
 }
