@@ -122,6 +122,10 @@ int Database::changes() const {
   return sqlite3_changes(db_);
 }
 
+std::int64_t Database::total_changes() const {
+  return sqlite3_total_changes64(db_);
+}
+
 bool Database::autocommit() const {
   return sqlite3_get_autocommit(db_) != 0;
 }

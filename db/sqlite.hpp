@@ -71,6 +71,9 @@ class Database {
   std::int64_t last_insert_rowid() const;
   // Rows changed by the most recent INSERT, UPDATE or DELETE.
   int changes() const;
+  // Rows changed by every INSERT, UPDATE and DELETE on this connection since it opened: grows
+  // with each write, so a reader can tell whether anything was written since it last looked.
+  std::int64_t total_changes() const;
   // True while no explicit transaction is open.
   bool autocommit() const;
 

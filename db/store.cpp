@@ -616,6 +616,11 @@ std::int64_t RunStore::count_iterations(std::int64_t run_id) {
   return st.column_int64(0);
 }
 
+std::int64_t RunStore::write_count() {
+  std::lock_guard lock(mutex_);
+  return db_.total_changes();
+}
+
 std::optional<IterationRecord> RunStore::best_iteration(std::int64_t run_id) {
   std::lock_guard lock(mutex_);
   Statement st = db_.prepare(std::string("SELECT ") + kIterationColumns +

@@ -239,6 +239,9 @@ class RunStore {
   // Ordered by eval_index; from_eval_index lets a poller fetch only new ones.
   std::vector<IterationRecord> list_iterations(std::int64_t run_id, std::int64_t from_eval_index = 0);
   std::int64_t count_iterations(std::int64_t run_id);
+
+  // Rows this store has written since it opened (every table): changes with each write it makes.
+  std::int64_t write_count();
   // Lowest objective, ignoring NaN (first such evaluation on ties); nullopt when none.
   std::optional<IterationRecord> best_iteration(std::int64_t run_id);
 

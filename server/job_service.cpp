@@ -235,13 +235,16 @@ Page<RunRecord> JobService::list(const RunFilter& filter) {
                           std::to_string(filter.type ? static_cast<int>(*filter.type) : -1) + "/" +
                           std::to_string(filter.dataset_id.value_or(-1)) + "/" + std::to_string(filter.limit) + "/" +
                           std::to_string(filter.offset);
+  // The store's own write count as well: a worker's final status write is visible to a read of
+  // the run at once, and the list must not lag behind it until the worker also calls changed().
   const std::uint64_t generation = generation_.load();
+  const std::int64_t store_writes = store_.write_count();
   const auto now = std::chrono::steady_clock::now();
   {
     std::lock_guard lock(list_mutex_);
     const auto it = list_snapshots_.find(key);
     if (it != list_snapshots_.end() && it->second.generation == generation &&
-        now - it->second.taken < options_.list_snapshot_max_age)
+        it->second.store_writes == store_writes && now - it->second.taken < options_.list_snapshot_max_age)
       return it->second.page;
   }
   Page<RunRecord> page = store_.list_runs(filter);
@@ -252,7 +255,7 @@ Page<RunRecord> JobService::list(const RunFilter& filter) {
   std::lock_guard lock(list_mutex_);
   if (list_snapshots_.size() >= 64) list_snapshots_.clear();  // many distinct queries: start over
   // Stamped with the generation read before the query: a write during it makes this stale at once.
-  list_snapshots_[key] = ListSnapshot{page, generation, now};
+  list_snapshots_[key] = ListSnapshot{page, generation, store_writes, now};
   return page;
 }
 

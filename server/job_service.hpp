@@ -117,6 +117,7 @@ class JobService {
   struct ListSnapshot {
     Page<RunRecord> page;
     std::uint64_t generation = 0;
+    std::int64_t store_writes = 0;
     std::chrono::steady_clock::time_point taken;
   };
 

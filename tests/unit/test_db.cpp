@@ -443,6 +443,27 @@ TEST_CASE("db: a run goes through its lifecycle", "[db][runs]") {
   CHECK_FALSE(retried.finished_at);
 }
 
+TEST_CASE("db: the write count grows with every write and not with reads", "[db][runs]") {
+  // The service's list snapshots are valid only while this count stands still.
+  RunStore store(":memory:");
+  const std::int64_t w0 = store.write_count();
+  const RunRecord run = store.create_run(make_run(RunType::penetration));
+  const std::int64_t w1 = store.write_count();
+  CHECK(w1 > w0);
+  store.get_run(run.id);
+  store.list_runs(RunFilter{});
+  CHECK(store.write_count() == w1);  // reads leave it
+  store.claim_next_queued();
+  const std::int64_t w2 = store.write_count();
+  CHECK(w2 > w1);
+  store.update_status(run.id, RunStatus::cancelled);
+  CHECK(store.write_count() > w2);  // the final status write of a worker
+  // A refused write changes nothing.
+  const std::int64_t w3 = store.write_count();
+  CHECK_THROWS_AS(store.update_status(run.id, RunStatus::running), ConflictError);
+  CHECK(store.write_count() == w3);
+}
+
 TEST_CASE("db: status transitions follow the job state machine", "[db][runs]") {
   using S = RunStatus;
   CHECK(is_allowed_transition(S::queued, S::running));
