@@ -612,12 +612,28 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
     for (const auto& row : refit["best"]["profile"]) sim1.push_back(row["sim_binned_mpa"].get<double>());
     std::vector<double> z1(n);
     for (size_t k = 0; k < n; ++k) z1[k] = (field[k] - sim1[k]) / sigma[k];
-    const double q1 = whitened_q(z1, rho);
+    double q1 = whitened_q(z1, rho);
+    json fitted = refit["best"]["parameters"];
+    // The base model is this one with the effect at its neutral value (every effect but the
+    // lateral boundary has one, and on the same packings it gives the base profile bit for bit),
+    // so the refit can never truly fit worse than the base. A short search on a chaotic DEM
+    // objective can end worse, though: the base kept the luckiest of its own evaluations. Then
+    // the base point is this candidate's best fit.
+    const bool nested = e != "lateral_boundary";
+    cand["fit_is_base"] = false;
+    if (nested && !(q1 <= gap.q_white)) {
+      q1 = gap.q_white;
+      sim1 = sim0;
+      for (size_t j = 0; j < base_spec.parameters.size(); ++j) fitted[base_spec.parameters[j].id] = best_values[j];
+      fitted[e + "." + mp.key] = mp.off;
+      if (e == "tool_interface") fitted["tool_interface.adhesion_kpa"] = 0.0;
+      cand["fit_is_base"] = true;
+    }
     const int k_params = static_cast<int>(full.size());
     const double bic = q1 + k_params * std::log(static_cast<double>(n));
     const double rms1 = std::sqrt(q1 / n);
     cand["confirmed"] = true;
-    cand["params"] = refit["best"]["parameters"];
+    cand["params"] = fitted;
     cand["q"] = q1;
     cand["criterion"] = bic;
     cand["delta_bic"] = bic - bic0;

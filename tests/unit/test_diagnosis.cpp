@@ -192,6 +192,37 @@ TEST_CASE("diagnosis finds a planted compacted layer, where it lies, and how far
   }
 }
 
+TEST_CASE("a nested candidate never fits worse than the base: a refit that ends worse falls back to it",
+          "[diagnosis]") {
+  // The refit is a short search and can end worse than the base (on the DEM each evaluation is a
+  // chaotic draw, and the base kept its luckiest). Forced here: a stand-in whose rolling
+  // resistance, once switched on, adds a large offset and a pseudo-random misfit, even at
+  // mu_r = 0 (so every refit ends worse). The confirmed candidate must then report the base
+  // point (mu_r = 0, the neutral value) with the base's Q, its BIC above the base's by the
+  // penalty of its one extra parameter.
+  const SimulateFn clean = surrogate();
+  const SimulateFn rough = [clean](const Scenario& sc, const std::vector<double>& depths, std::atomic<bool>* cancel) {
+    SimulatedProfile p = clean(sc, depths, cancel);
+    const RollingResistanceEffect& rr = sc.effects.rolling_resistance;
+    if (rr.enabled)
+      for (size_t k = 0; k < p.ci_mpa.size(); ++k) p.ci_mpa[k] += 10.0 + std::sin(1e4 * rr.coefficient * (k + 1.0));
+    return p;
+  };
+  const json report = run_diagnosis(diagnosis_case(json{{"effects", {"rolling_resistance"}}, {"confirm", 1}}),
+                                    field_of("strength_gradient", {{"per_m", 15.0}}), RunContext{}, {rough, {}});
+  INFO(report.dump(1));
+  REQUIRE(report["candidates"].size() == 1);
+  const json& c = report["candidates"][0];
+  REQUIRE(c["confirmed"] == true);
+  CHECK(c["fit_is_base"] == true);
+  CHECK(c["params"]["rolling_resistance.coefficient"].get<double>() == 0.0);
+  CHECK(c["q"].get<double>() == report["gap_test"]["q_whitened"].get<double>());
+  const double n = static_cast<double>(report["profile"].size());
+  CHECK(c["delta_bic"].get<double>() == Approx(std::log(n)));
+  CHECK(c["shrink_pct"].get<double>() == Approx(0.0).margin(1e-9));
+  CHECK(c["counts"] == false);
+}
+
 TEST_CASE("diagnosis finds a planted strength gradient", "[diagnosis]") {
   const json report =
       run_diagnosis(diagnosis_case(), field_of("strength_gradient", {{"per_m", 15.0}}), RunContext{}, {surrogate(), {}});
