@@ -71,7 +71,6 @@ std::vector<std::int64_t> JobService::start() {
   // Runs still marked running belong to a process that died; interrupted ones (from a
   // crash or a graceful stop) get another attempt.
   store_.mark_running_as_interrupted();
-  changed();
   std::vector<std::int64_t> requeued;
   RunFilter filter;
   filter.status = RunStatus::interrupted;
@@ -81,7 +80,6 @@ std::vector<std::int64_t> JobService::start() {
     if (page.items.empty()) break;
     for (const auto& run : page.items) {
       store_.requeue(run.id);
-      changed();
       requeued.push_back(run.id);
     }
   }
@@ -184,7 +182,6 @@ RunRecord JobService::submit(const json& request) {
     fresh.code_version = options_.code_version;
     try {
       run = store_.create_run(fresh);
-      changed();
     } catch (const NotFoundError& e) {  // the dataset went away since the check above
       throw bad_request("unknown_dataset", e.what(), "dataset_id");
     }
@@ -228,23 +225,22 @@ RunRecord JobService::get(std::int64_t id) { return require(id); }
 Page<RunRecord> JobService::list(const RunFilter& filter) {
   // Reading a page costs a JSON parse of every run's config and result in the store; a
   // dashboard (or many) polling the same page would pay it on every poll. So identical
-  // queries share a snapshot while nothing has changed: every write this service makes
-  // bumps generation_, and a snapshot is also dropped after list_snapshot_max_age, so
-  // writes by another process sharing the database show up within that age.
+  // queries share a snapshot while nothing has changed: a snapshot is valid while the store's
+  // write count stands still (every write this service makes, the workers' status writes among
+  // them, is visible to a read of the run at once and so must be to the list), and it is also
+  // dropped after list_snapshot_max_age, so writes by another process sharing the database show
+  // up within that age.
   const std::string key = std::to_string(filter.status ? static_cast<int>(*filter.status) : -1) + "/" +
                           std::to_string(filter.type ? static_cast<int>(*filter.type) : -1) + "/" +
                           std::to_string(filter.dataset_id.value_or(-1)) + "/" + std::to_string(filter.limit) + "/" +
                           std::to_string(filter.offset);
-  // The store's own write count as well: a worker's final status write is visible to a read of
-  // the run at once, and the list must not lag behind it until the worker also calls changed().
-  const std::uint64_t generation = generation_.load();
   const std::int64_t store_writes = store_.write_count();
   const auto now = std::chrono::steady_clock::now();
   {
     std::lock_guard lock(list_mutex_);
     const auto it = list_snapshots_.find(key);
-    if (it != list_snapshots_.end() && it->second.generation == generation &&
-        it->second.store_writes == store_writes && now - it->second.taken < options_.list_snapshot_max_age)
+    if (it != list_snapshots_.end() && it->second.store_writes == store_writes &&
+        now - it->second.taken < options_.list_snapshot_max_age)
       return it->second.page;
   }
   Page<RunRecord> page = store_.list_runs(filter);
@@ -254,8 +250,8 @@ Page<RunRecord> JobService::list(const RunFilter& filter) {
   }
   std::lock_guard lock(list_mutex_);
   if (list_snapshots_.size() >= 64) list_snapshots_.clear();  // many distinct queries: start over
-  // Stamped with the generation read before the query: a write during it makes this stale at once.
-  list_snapshots_[key] = ListSnapshot{page, generation, store_writes, now};
+  // Stamped with the count read before the query: a write during it makes this stale at once.
+  list_snapshots_[key] = ListSnapshot{page, store_writes, now};
   return page;
 }
 
@@ -285,7 +281,6 @@ CancelOutcome JobService::cancel(std::int64_t id) {
     case RunStatus::interrupted:
     {
       RunRecord cancelled = store_.update_status(id, RunStatus::cancelled, "cancelled on request");
-      changed();
       return {cancelled, false};
     }
     case RunStatus::cancelled:
@@ -305,7 +300,6 @@ void JobService::remove(std::int64_t id) {
     const RunRecord run = require(id);
     if (run.status == RunStatus::running) throw conflict("job " + std::to_string(id) + " is running; cancel it first");
     const auto deleted = store_.delete_run(id);  // ConflictError if it started meanwhile elsewhere
-    changed();
     if (!deleted) throw not_found("no job " + std::to_string(id));
   }
   std::error_code ignored;
@@ -385,7 +379,6 @@ void JobService::worker_loop() {
     std::optional<RunRecord> run;
     try {
       run = store_.claim_next_queued();
-      if (run) changed();
     } catch (const std::exception& e) {
       std::fprintf(stderr, "conedem serve: claiming a job failed: %s\n", e.what());
     }
@@ -406,11 +399,6 @@ void JobService::worker_loop() {
 void JobService::execute(const RunRecord& run, ActiveJob& job) {
   const std::int64_t id = run.id;
   const std::string type = to_string(run.type);
-  // However the job ends (success, failure, cancel), its final status write makes the list stale.
-  struct ChangedOnExit {
-    JobService& service;
-    ~ChangedOnExit() { service.changed(); }
-  } changed_on_exit{*this};
   if (options_.log) log_line("conedem serve: job %lld (%s) started\n", id, type);
   try {
     const JobRunnerSpec* spec = find_job_runner(type);
@@ -449,7 +437,6 @@ void JobService::execute(const RunRecord& run, ActiveJob& job) {
       shown = std::max(shown, std::clamp(std::isfinite(p.fraction) ? p.fraction : 0.0, 0.0, 1.0));
       try {
         store_.update_progress(id, shown, p.stage.empty() ? p.message : p.stage + ": " + p.message);
-        changed();
       } catch (const ConflictError&) {
         // The run left running meanwhile (cancelled); the solver stops at its next check.
       }

@@ -111,13 +111,10 @@ class JobService {
   void register_artefacts(std::int64_t run_id, const std::string& work_dir);
   std::string work_dir_of(std::int64_t id) const;
   RunRecord require(std::int64_t id);
-  // Called after every write to the runs table: list snapshots taken before it are stale.
-  void changed() noexcept { ++generation_; }
 
   struct ListSnapshot {
     Page<RunRecord> page;
-    std::uint64_t generation = 0;
-    std::int64_t store_writes = 0;
+    std::int64_t store_writes = 0;  // the store's write count when it was taken
     std::chrono::steady_clock::time_point taken;
   };
 
@@ -135,7 +132,6 @@ class JobService {
   std::mutex submit_mutex_;
   std::vector<std::thread> threads_;
 
-  std::atomic<std::uint64_t> generation_{0};
   std::mutex list_mutex_;
   std::map<std::string, ListSnapshot> list_snapshots_;
 };
