@@ -140,8 +140,10 @@ json run_blindcheck(const Scenario& s, const BlindCheckOptions& opt, const RunCo
     // base parameters (verdict none, the truth listed as indistinguishable from the base): a class
     // {no effect, those effects} that holds the truth. Scored apart from the strict top-1.
     bool in_base_class = false;
-    if (truth != "none" && v["kind"] == "none" && v.contains("indistinguishable_from_base"))
-      for (const auto& e : v["indistinguishable_from_base"]) in_base_class = in_base_class || e == truth;
+    if (truth != "none" && v["kind"] == "none" && v.contains("indistinguishable_from_base")) {
+      const json& absorbed = v["indistinguishable_from_base"];
+      in_base_class = std::find(absorbed.begin(), absorbed.end(), truth) != absorbed.end();
+    }
     correct_with_base_class += ok || in_base_class;
     // Whether this profile can show the truth at all: not when the base parameters reproduce
     // its signature (the diagnosis reports such effects as indistinguishable from the base).

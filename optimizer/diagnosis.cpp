@@ -257,6 +257,9 @@ std::vector<double> doubles_of(const json& a) {
 struct MainParameter {
   std::string key;
   double off = 0.0, step = 0.0;
+  // At `off` the effect gives the base model back bit for bit (the lateral boundary's off is only
+  // the closest to rigid walls), so the base is nested in base + effect.
+  bool off_is_base = true;
 };
 
 MainParameter main_parameter(const std::string& effect, const Scenario& s) {
@@ -266,7 +269,7 @@ MainParameter main_parameter(const std::string& effect, const Scenario& s) {
   if (effect == "moisture_suction") return {"suction_kpa", 0.0, 30.0};
   if (effect == "lateral_boundary") {
     const double upper = effect_parameter(effect, "lateral_stress_kpa").upper;
-    return {"lateral_stress_kpa", upper, LateralBoundaryEffect{}.lateral_stress_kpa - upper};
+    return {"lateral_stress_kpa", upper, LateralBoundaryEffect{}.lateral_stress_kpa - upper, false};
   }
   return {"friction", std::min(1.0, s.penetration.tool_friction), 0.3};  // tool_interface
 }
@@ -614,14 +617,12 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
     for (size_t k = 0; k < n; ++k) z1[k] = (field[k] - sim1[k]) / sigma[k];
     double q1 = whitened_q(z1, rho);
     json fitted = refit["best"]["parameters"];
-    // The base model is this one with the effect at its neutral value (every effect but the
-    // lateral boundary has one, and on the same packings it gives the base profile bit for bit),
-    // so the refit can never truly fit worse than the base. A short search on a chaotic DEM
-    // objective can end worse, though: the base kept the luckiest of its own evaluations. Then
-    // the base point is this candidate's best fit.
-    const bool nested = e != "lateral_boundary";
+    // With the base nested in it (mp.off_is_base; on the same packings the same profile) the
+    // refit can never truly fit worse than the base. A short search on a chaotic DEM objective
+    // can end worse, though: the base kept the luckiest of its own evaluations. Then the base
+    // point is this candidate's best fit.
     cand["fit_is_base"] = false;
-    if (nested && !(q1 <= gap.q_white)) {
+    if (mp.off_is_base && !(q1 <= gap.q_white)) {
       q1 = gap.q_white;
       sim1 = sim0;
       for (size_t j = 0; j < base_spec.parameters.size(); ++j) fitted[base_spec.parameters[j].id] = best_values[j];
