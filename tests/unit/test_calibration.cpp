@@ -363,8 +363,9 @@ TEST_CASE("identifiability: a synthetic target's bottom-layer bond strength is r
     "parameters": [{"name": "bond_strength", "layer": 1, "lower": 3e5, "upper": 2e6, "log": true, "start": 5.2e5}],
     "global": null,
     "local": {"algorithm": "LN_SBPLX", "max_evals": 8, "initial_step": 0.15, "xtol_rel": 0.01},
-    "max_evals": 8, "replicates": 0, "seeds": [1, 2, 3, 4]
+    "max_evals": 8, "replicates": 0
   })");
+  j["calibration"]["seeds"] = seeds;  // the target's packings
   const Scenario s = calibration_scenario_from_json(j);
   RunStore store(":memory:");
   const RunRecord run = store.create_run(NewRun{RunType::calibration, std::nullopt, scenario_to_json(s), "test"});
