@@ -14,7 +14,7 @@ cmake --build build -j"$(nproc)" --target conedem
 port="${PORT:-8080}"
 mkdir -p var
 seed=()
-export_file=../shared/data/eijkelkamp/harper_adams_2026-01-22.txt
+export_file=data/eijkelkamp/harper_adams_2026-01-22.txt
 if [[ -f $export_file ]]; then
   seed+=(--seed-dataset "$export_file")
 else

@@ -5,7 +5,7 @@ add_executable(conedem_tests ${UNIT_TEST_SOURCES})
 target_link_libraries(conedem_tests PRIVATE conedem_server Catch2::Catch2)
 target_compile_definitions(conedem_tests PRIVATE
   CONEDEM_TEST_DATA_DIR="${PROJECT_SOURCE_DIR}/tests/data"
-  CONEDEM_SHARED_DIR="${PROJECT_SOURCE_DIR}/../shared"
+  CONEDEM_REPO_DIR="${PROJECT_SOURCE_DIR}"
   CONEDEM_EXAMPLES_DIR="${PROJECT_SOURCE_DIR}/examples"
   CONEDEM_BINARY="$<TARGET_FILE:conedem>")
 # The CLI tests run the built executable.

@@ -14,7 +14,7 @@ const here = dirname(fileURLToPath(import.meta.url));
 export const root = resolve(here, "../..");
 export const binary = process.env.CONEDEM_BINARY || join(root, "build/conedem");
 export const chromiumPath = process.env.CHROMIUM || "/usr/bin/chromium";
-export const exportFile = resolve(root, "../shared/data/eijkelkamp/harper_adams_2026-01-22.txt");
+export const exportFile = resolve(root, "data/eijkelkamp/harper_adams_2026-01-22.txt");
 const shots = process.env.CONEDEM_BROWSER_SHOTS || "";
 
 export function startServer(dir, extraArgs = []) {

@@ -16,7 +16,7 @@ using Catch::Matchers::Contains;
 
 namespace {
 
-const std::string kExportPath = CONEDEM_SHARED_DIR "/data/eijkelkamp/harper_adams_2026-01-22.txt";
+const std::string kExportPath = CONEDEM_REPO_DIR "/data/eijkelkamp/harper_adams_2026-01-22.txt";
 
 std::string read_file(const std::string& path) {
   std::ifstream in(path, std::ios::binary);

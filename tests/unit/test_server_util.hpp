@@ -145,7 +145,7 @@ inline json wait_for_status(httplib::Client& c, long long id, const std::set<std
 }
 
 inline std::string eijkelkamp_path() {
-  return std::string(CONEDEM_SHARED_DIR) + "/data/eijkelkamp/harper_adams_2026-01-22.txt";
+  return std::string(CONEDEM_REPO_DIR) + "/data/eijkelkamp/harper_adams_2026-01-22.txt";
 }
 
 }  // namespace conedem::test
