@@ -440,68 +440,39 @@ RunRecord RunStore::update_progress(std::int64_t id, double progress, std::optio
   return record;
 }
 
-RunRecord RunStore::set_message(std::int64_t id, const std::string& message) {
+RunRecord RunStore::write_run(std::int64_t id, std::optional<RunStatus> status,
+                             const std::optional<std::string>& message, const char* column,
+                             const std::optional<std::string>& value) {
   std::lock_guard lock(mutex_);
   Transaction tx(db_);
-  require_run(id);
-  Statement st = db_.prepare("UPDATE runs SET message = ?2 WHERE id = ?1");
-  st.bind_all(id, message);
+  const RunRecord current = require_run(id);
+  if (status) apply_status(current, *status, message);
+  Statement st = db_.prepare(std::string("UPDATE runs SET ") + column + " = ?2 WHERE id = ?1");
+  st.bind_all(id, value);
   st.run();
   RunRecord record = require_run(id);
   tx.commit();
   return record;
+}
+
+RunRecord RunStore::set_message(std::int64_t id, const std::string& message) {
+  return write_run(id, std::nullopt, std::nullopt, "message", message);
 }
 
 RunRecord RunStore::set_result(std::int64_t id, const json& result) {
-  const auto text = to_nullable_text(result, "result");
-  std::lock_guard lock(mutex_);
-  Transaction tx(db_);
-  require_run(id);
-  Statement st = db_.prepare("UPDATE runs SET result_json = ?2 WHERE id = ?1");
-  st.bind_all(id, text);
-  st.run();
-  RunRecord record = require_run(id);
-  tx.commit();
-  return record;
+  return write_run(id, std::nullopt, std::nullopt, "result_json", to_nullable_text(result, "result"));
 }
 
 RunRecord RunStore::set_error(std::int64_t id, const json& error) {
-  const auto text = to_nullable_text(error, "error");
-  std::lock_guard lock(mutex_);
-  Transaction tx(db_);
-  require_run(id);
-  Statement st = db_.prepare("UPDATE runs SET error_json = ?2 WHERE id = ?1");
-  st.bind_all(id, text);
-  st.run();
-  RunRecord record = require_run(id);
-  tx.commit();
-  return record;
+  return write_run(id, std::nullopt, std::nullopt, "error_json", to_nullable_text(error, "error"));
 }
 
 RunRecord RunStore::complete_run(std::int64_t id, const json& result, std::optional<std::string> message) {
-  const auto text = to_nullable_text(result, "result");
-  std::lock_guard lock(mutex_);
-  Transaction tx(db_);
-  apply_status(require_run(id), RunStatus::succeeded, message);
-  Statement st = db_.prepare("UPDATE runs SET result_json = ?2 WHERE id = ?1");
-  st.bind_all(id, text);
-  st.run();
-  RunRecord record = require_run(id);
-  tx.commit();
-  return record;
+  return write_run(id, RunStatus::succeeded, message, "result_json", to_nullable_text(result, "result"));
 }
 
 RunRecord RunStore::fail_run(std::int64_t id, const json& error, std::optional<std::string> message) {
-  const auto text = to_nullable_text(error, "error");
-  std::lock_guard lock(mutex_);
-  Transaction tx(db_);
-  apply_status(require_run(id), RunStatus::failed, message);
-  Statement st = db_.prepare("UPDATE runs SET error_json = ?2 WHERE id = ?1");
-  st.bind_all(id, text);
-  st.run();
-  RunRecord record = require_run(id);
-  tx.commit();
-  return record;
+  return write_run(id, RunStatus::failed, message, "error_json", to_nullable_text(error, "error"));
 }
 
 std::optional<RunRecord> RunStore::claim_next_queued() {

@@ -268,6 +268,10 @@ class RunStore {
   std::optional<RunRecord> load_run(std::int64_t id);
   RunRecord require_run(std::int64_t id);
   void apply_status(const RunRecord& current, RunStatus status, const std::optional<std::string>& message);
+  // One transaction: the status change (when given) and one column of the run set to value
+  // (column is one of this file's literals, never user input); returns the run as stored.
+  RunRecord write_run(std::int64_t id, std::optional<RunStatus> status, const std::optional<std::string>& message,
+                      const char* column, const std::optional<std::string>& value);
   ArtefactRecord insert_artefact(std::int64_t run_id, const std::string& name, const std::string& media_type,
                                  const Blob* bytes, const std::string* file_path, std::int64_t size_bytes);
 
