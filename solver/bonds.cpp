@@ -2,8 +2,10 @@
 
 #include <algorithm>
 #include <cmath>
+#include <type_traits>
 
 #include "solver/world.hpp"
+#include "solver/force_sink.hpp"
 #include "solver/tangent_plane.hpp"
 
 namespace conedem {
@@ -97,25 +99,6 @@ namespace {
 #define CONEDEM_BOND_LAW_CLONES __attribute__((noinline, target_clones("default", "avx2", "avx512f")))
 #endif
 
-// Operands of the bond law for a batch of intact bonds, structure of arrays.
-struct BondBatch {
-  static constexpr int kSize = 64;
-  alignas(64) double dx[kSize], dy[kSize], dz[kSize], ri[kSize], rj[kSize], rb[kSize];
-  alignas(64) double vix[kSize], viy[kSize], viz[kSize], vjx[kSize], vjy[kSize], vjz[kSize];
-  alignas(64) double wix[kSize], wiy[kSize], wiz[kSize], wjx[kSize], wjy[kSize], wjz[kSize];
-  alignas(64) double kn[kSize], ks[kSize], sigma_c[kSize], tau_c[kSize], tan_phi[kSize];
-  // in and out: the bond's stored forces and moments
-  alignas(64) double fn[kSize], fsx[kSize], fsy[kSize], fsz[kSize], mt[kSize], mbx[kSize], mby[kSize], mbz[kSize];
-  // intermediate
-  alignas(64) double aix[kSize], aiy[kSize], aiz[kSize], ajx[kSize], ajy[kSize], ajz[kSize];
-  alignas(64) double area[kSize], inertia[kSize], polar[kSize], spin[kSize];
-  alignas(64) double vtx[kSize], vty[kSize], vtz[kSize], wtw[kSize], wbx[kSize], wby[kSize], wbz[kSize];
-  // out: force on j, torques on i and j, and the failure (0 intact, 1 tension, 2 shear)
-  alignas(64) double out[9][kSize];
-  alignas(64) int32_t failed[kSize];
-  int32_t bond[kSize];
-};
-
 // The Potyondy-Cundall law of World::bond_one on a batch: short branch-free loops over the
 // lanes that vectorise, every lane doing bond_one's IEEE operations in its order, so the
 // results are bit for bit those of one bond at a time (the tests compare the two).
@@ -175,20 +158,29 @@ CONEDEM_BOND_LAW_CLONES void bond_law(BondBatch& b, int m, double dt, double bet
     b.mby[q] = mb.y - cb * b.wby[q];
     b.mbz[q] = mb.z - cb * b.wbz[q];
   }
+  // The failure test, one loop per strength law (a branch on the law inside the loop kept it
+  // scalar: more than half the law's time).
+  auto failure = [&](auto mohr) {
 #pragma omp simd
-  for (int q = 0; q < m; ++q) {
-    const double fn = b.fn[q], mt = b.mt[q], rb = b.rb[q], area = b.area[q];
-    const double fsx = b.fsx[q], fsy = b.fsy[q], fsz = b.fsz[q];
-    const double mbx = b.mbx[q], mby = b.mby[q], mbz = b.mbz[q];
-    const double mb_norm = std::sqrt((mbx * mbx + mby * mby) + mbz * mbz);
-    const double fs_norm = std::sqrt((fsx * fsx + fsy * fsy) + fsz * fsz);
-    const double sigma = fn / area + beta * mb_norm * rb / b.inertia[q];
-    const double tau = fs_norm / area + beta * std::abs(mt) * rb / b.polar[q];
-    const double reduced = b.tau_c[q] - (fn / area) * b.tan_phi[q];
-    const double tau_c = mohr_coulomb ? (0.0 < reduced ? reduced : 0.0) : b.tau_c[q];
-    const bool tension = sigma >= b.sigma_c[q];
-    b.failed[q] = tension ? 1 : (tau >= tau_c ? 2 : 0);
-  }
+    for (int q = 0; q < m; ++q) {
+      const double fn = b.fn[q], mt = b.mt[q], rb = b.rb[q], area = b.area[q];
+      const double fsx = b.fsx[q], fsy = b.fsy[q], fsz = b.fsz[q];
+      const double mbx = b.mbx[q], mby = b.mby[q], mbz = b.mbz[q];
+      const double mb_norm = std::sqrt((mbx * mbx + mby * mby) + mbz * mbz);
+      const double fs_norm = std::sqrt((fsx * fsx + fsy * fsy) + fsz * fsz);
+      const double sigma = fn / area + beta * mb_norm * rb / b.inertia[q];
+      const double tau = fs_norm / area + beta * std::abs(mt) * rb / b.polar[q];
+      double tau_c = b.tau_c[q];
+      if constexpr (decltype(mohr)::value) {
+        const double reduced = tau_c - (fn / area) * b.tan_phi[q];
+        tau_c = 0.0 < reduced ? reduced : 0.0;
+      }
+      const double shear = tau >= tau_c ? 2.0 : 0.0;
+      b.failed[q] = sigma >= b.sigma_c[q] ? 1.0 : shear;
+    }
+  };
+  if (mohr_coulomb) failure(std::true_type{});
+  else failure(std::false_type{});
 #pragma omp simd
   for (int q = 0; q < m; ++q) {
     const double nx = b.dx[q], ny = b.dy[q], nz = b.dz[q];
@@ -211,55 +203,85 @@ CONEDEM_BOND_LAW_CLONES void bond_law(BondBatch& b, int m, double dt, double bet
 
 }  // namespace
 
-void World::bond_range(size_t k0, size_t k1, double* const out) {
-  BondList& bl = bonds;
-  BondBatch b;
-  const double dt = dt_s;
+namespace {
+
+// Lanes [0, m) of the batch from their bonds (b.bond): the two particles' kinematics, the bonds'
+// properties and their stored forces and moments. One loop per source array, so that the
+// scattered loads of many lanes are in flight at once rather than one lane's chain of them.
+inline void gather_bonds(BondBatch& b, int m, const BondList& bl, const ParticleStore& p) {
   const Vec3* const pos = p.pos.data();
   const Vec3* const vel = p.vel.data();
   const Vec3* const angvel = p.angvel.data();
   const double* const radius = p.radius.data();
+  for (int q = 0; q < m; ++q) {
+    const size_t k = static_cast<size_t>(b.bond[q]);
+    b.pi[q] = bl.i[k];
+    b.pj[q] = bl.j[k];
+  }
+  for (int q = 0; q < m; ++q) {
+    const int32_t i = b.pi[q], j = b.pj[q];
+    b.dx[q] = pos[j].x() - pos[i].x();
+    b.dy[q] = pos[j].y() - pos[i].y();
+    b.dz[q] = pos[j].z() - pos[i].z();
+    b.ri[q] = radius[i];
+    b.rj[q] = radius[j];
+  }
+  for (int q = 0; q < m; ++q) {
+    const int32_t i = b.pi[q], j = b.pj[q];
+    b.vix[q] = vel[i].x(), b.viy[q] = vel[i].y(), b.viz[q] = vel[i].z();
+    b.vjx[q] = vel[j].x(), b.vjy[q] = vel[j].y(), b.vjz[q] = vel[j].z();
+  }
+  for (int q = 0; q < m; ++q) {
+    const int32_t i = b.pi[q], j = b.pj[q];
+    b.wix[q] = angvel[i].x(), b.wiy[q] = angvel[i].y(), b.wiz[q] = angvel[i].z();
+    b.wjx[q] = angvel[j].x(), b.wjy[q] = angvel[j].y(), b.wjz[q] = angvel[j].z();
+  }
+  for (int q = 0; q < m; ++q) {
+    const size_t k = static_cast<size_t>(b.bond[q]);
+    b.rb[q] = bl.radius[k];
+    const BondLayerProps& pr = bl.props[bl.layer[k]];
+    const double scale = bl.strength_scale[k];
+    b.kn[q] = pr.kn_pa_m;
+    b.ks[q] = pr.ks_pa_m;
+    b.sigma_c[q] = pr.tensile_strength_pa * scale;
+    b.tau_c[q] = pr.shear_strength_pa * scale;
+    b.tan_phi[q] = pr.tan_friction;
+    b.fn[q] = bl.fn[k];
+    b.fsx[q] = bl.fs[k].x(), b.fsy[q] = bl.fs[k].y(), b.fsz[q] = bl.fs[k].z();
+    b.mt[q] = bl.mt[k];
+    b.mbx[q] = bl.mb[k].x(), b.mby[q] = bl.mb[k].y(), b.mbz[q] = bl.mb[k].z();
+  }
+}
+
+// The law's outcome for lane q back into bond k: broken for good, or its new forces and moments.
+// True when the bond holds (its loads on the particles are then in b.out).
+inline bool commit_bond(const BondBatch& b, int q, BondList& bl, size_t k) {
+  if (b.failed[q] != 0.0) {
+    bl.state[k] = b.failed[q] == 1.0 ? kBondBrokenTension : kBondBrokenShear;
+    bl.fn[k] = 0.0;
+    bl.fs[k].setZero();
+    bl.mt[k] = 0.0;
+    bl.mb[k].setZero();
+    return false;
+  }
+  bl.fn[k] = b.fn[q];
+  bl.fs[k] = Vec3(b.fsx[q], b.fsy[q], b.fsz[q]);
+  bl.mt[k] = b.mt[q];
+  bl.mb[k] = Vec3(b.mbx[q], b.mby[q], b.mbz[q]);
+  return true;
+}
+
+}  // namespace
+
+void World::bond_range(size_t k0, size_t k1, double* const out) {
+  BondList& bl = bonds;
+  BondBatch b;
   auto run = [&](int m) {
+    gather_bonds(b, m, bl, p);
+    bond_law(b, m, dt_s, bl.moment_factor, bl.mohr_coulomb);
     for (int q = 0; q < m; ++q) {
       const size_t k = static_cast<size_t>(b.bond[q]);
-      const int32_t i = bl.i[k], j = bl.j[k];
-      b.dx[q] = pos[j].x() - pos[i].x();
-      b.dy[q] = pos[j].y() - pos[i].y();
-      b.dz[q] = pos[j].z() - pos[i].z();
-      b.ri[q] = radius[i];
-      b.rj[q] = radius[j];
-      b.rb[q] = bl.radius[k];
-      b.vix[q] = vel[i].x(), b.viy[q] = vel[i].y(), b.viz[q] = vel[i].z();
-      b.vjx[q] = vel[j].x(), b.vjy[q] = vel[j].y(), b.vjz[q] = vel[j].z();
-      b.wix[q] = angvel[i].x(), b.wiy[q] = angvel[i].y(), b.wiz[q] = angvel[i].z();
-      b.wjx[q] = angvel[j].x(), b.wjy[q] = angvel[j].y(), b.wjz[q] = angvel[j].z();
-      const BondLayerProps& pr = bl.props[bl.layer[k]];
-      const double scale = bl.strength_scale[k];
-      b.kn[q] = pr.kn_pa_m;
-      b.ks[q] = pr.ks_pa_m;
-      b.sigma_c[q] = pr.tensile_strength_pa * scale;
-      b.tau_c[q] = pr.shear_strength_pa * scale;
-      b.tan_phi[q] = pr.tan_friction;
-      b.fn[q] = bl.fn[k];
-      b.fsx[q] = bl.fs[k].x(), b.fsy[q] = bl.fs[k].y(), b.fsz[q] = bl.fs[k].z();
-      b.mt[q] = bl.mt[k];
-      b.mbx[q] = bl.mb[k].x(), b.mby[q] = bl.mb[k].y(), b.mbz[q] = bl.mb[k].z();
-    }
-    bond_law(b, m, dt, bl.moment_factor, bl.mohr_coulomb);
-    for (int q = 0; q < m; ++q) {
-      const size_t k = static_cast<size_t>(b.bond[q]);
-      if (b.failed[q]) {
-        bl.state[k] = b.failed[q] == 1 ? kBondBrokenTension : kBondBrokenShear;
-        bl.fn[k] = 0.0;
-        bl.fs[k].setZero();
-        bl.mt[k] = 0.0;
-        bl.mb[k].setZero();
-        continue;
-      }
-      bl.fn[k] = b.fn[q];
-      bl.fs[k] = Vec3(b.fsx[q], b.fsy[q], b.fsz[q]);
-      bl.mt[k] = b.mt[q];
-      bl.mb[k] = Vec3(b.mbx[q], b.mby[q], b.mbz[q]);
+      if (!commit_bond(b, q, bl, k)) continue;
       double* o = out + 9 * k;
       for (int c = 0; c < 9; ++c) o[c] = b.out[c][q];
     }
@@ -267,6 +289,42 @@ void World::bond_range(size_t k0, size_t k1, double* const out) {
   int m = 0;
   for (size_t k = k0; k < k1; ++k) {
     b.bond[m] = static_cast<int32_t>(k);
+    m += bl.state[k] == kBondIntact;
+    if (m == BondBatch::kSize) {
+      run(m);
+      m = 0;
+    }
+  }
+  if (m > 0) run(m);
+}
+
+void World::bond_block(int t, int32_t i0, int32_t i1) {
+  const int32_t q0 = bb_first_[i0], q1 = bb_first_[i1];
+  if (q0 == q1) return;
+  BondList& bl = bonds;
+  PartitionScratch& sc = scratch_[t];
+  BondBatch& b = sc.bond_batch[0];
+  Vec3* const force = p.force.data();
+  Vec3* const torque = p.torque.data();
+  const ForceSink sink{force, torque, sc.spill.data(), parts_[t].end};
+  auto run = [&](int m) {
+    gather_bonds(b, m, bl, p);
+    bond_law(b, m, dt_s, bl.moment_factor, bl.mohr_coulomb);
+    for (int q = 0; q < m; ++q) {
+      const size_t k = static_cast<size_t>(b.bond[q]);
+      if (!commit_bond(b, q, bl, k)) continue;
+      // i is owned by this partition (the block's particle); j may lie beyond it.
+      const int32_t i = b.pi[q], j = b.pj[q];
+      const Vec3 f(b.out[0][q], b.out[1][q], b.out[2][q]);
+      force[i] -= f;
+      torque[i] += Vec3(b.out[3][q], b.out[4][q], b.out[5][q]);
+      sink.add(j, f, Vec3(b.out[6][q], b.out[7][q], b.out[8][q]));
+    }
+  };
+  int m = 0;
+  for (int32_t q = q0; q < q1; ++q) {
+    const int32_t k = bond_by_i_[q];
+    b.bond[m] = k;
     m += bl.state[k] == kBondIntact;
     if (m == BondBatch::kSize) {
       run(m);

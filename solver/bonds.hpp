@@ -46,6 +46,27 @@ struct BondList {
   void clear();
 };
 
+// Operands of the bond law for a batch of intact bonds, structure of arrays (internal to the
+// World's force sweep and World::bond_range).
+struct BondBatch {
+  static constexpr int kSize = 64;
+  alignas(64) double dx[kSize], dy[kSize], dz[kSize], ri[kSize], rj[kSize], rb[kSize];
+  alignas(64) double vix[kSize], viy[kSize], viz[kSize], vjx[kSize], vjy[kSize], vjz[kSize];
+  alignas(64) double wix[kSize], wiy[kSize], wiz[kSize], wjx[kSize], wjy[kSize], wjz[kSize];
+  alignas(64) double kn[kSize], ks[kSize], sigma_c[kSize], tau_c[kSize], tan_phi[kSize];
+  // in and out: the bond's stored forces and moments
+  alignas(64) double fn[kSize], fsx[kSize], fsy[kSize], fsz[kSize], mt[kSize], mbx[kSize], mby[kSize], mbz[kSize];
+  // intermediate
+  alignas(64) double aix[kSize], aiy[kSize], aiz[kSize], ajx[kSize], ajy[kSize], ajz[kSize];
+  alignas(64) double area[kSize], inertia[kSize], polar[kSize], spin[kSize];
+  alignas(64) double vtx[kSize], vty[kSize], vtz[kSize], wtw[kSize], wbx[kSize], wby[kSize], wbz[kSize];
+  // out: force on j, torques on i and j, and the failure (0 intact, 1 tension, 2 shear; a double
+  // so that the failure test vectorises with the stresses it compares)
+  alignas(64) double out[9][kSize];
+  alignas(64) double failed[kSize];
+  int32_t bond[kSize], pi[kSize], pj[kSize];  // the lane's bond and its two particles
+};
+
 inline double bond_area(double rb) { return M_PI * rb * rb; }
 inline double bond_inertia(double rb) { return 0.25 * M_PI * rb * rb * rb * rb; }
 inline double bond_polar(double rb) { return 0.5 * M_PI * rb * rb * rb * rb; }

@@ -12,6 +12,7 @@
 #include <omp.h>
 #endif
 
+#include "solver/force_sink.hpp"
 #include "solver/tangent_plane.hpp"
 
 namespace conedem {
@@ -275,21 +276,20 @@ void World::plan() {
   for (int32_t i = 0; i < n; ++i) c_first_[i + 1] += c_first_[i];
   c_flag_.resize(nc);
   for (size_t k = 0; k < nc; ++k) c_flag_[k] = !contacts.shear[k].isZero(0.0);
-  // Bonds of each particle (either end) in bond order: the sweep adds their forces in that order.
-  b_first_.assign(static_cast<size_t>(n) + 1, 0);
+  // Bonds by their first particle, in bond order: the sweep runs them with that particle's block.
+  bb_first_.assign(static_cast<size_t>(n) + 1, 0);
+  for (size_t k = 0; k < nb; ++k) ++bb_first_[bonds.i[k] + 1];
+  for (int32_t i = 0; i < n; ++i) bb_first_[i + 1] += bb_first_[i];
+  bond_by_i_.resize(nb);
+  fill_.assign(bb_first_.begin(), bb_first_.end() - 1);
+  for (size_t k = 0; k < nb; ++k) bond_by_i_[fill_[bonds.i[k]]++] = static_cast<int32_t>(k);
+  // Every particle's bond count (either end), for the partition balance below.
+  std::vector<int32_t>& bond_count = bond_count_;
+  bond_count.assign(static_cast<size_t>(n), 0);
   for (size_t k = 0; k < nb; ++k) {
-    ++b_first_[bonds.i[k] + 1];
-    ++b_first_[bonds.j[k] + 1];
+    ++bond_count[bonds.i[k]];
+    ++bond_count[bonds.j[k]];
   }
-  for (int32_t i = 0; i < n; ++i) b_first_[i + 1] += b_first_[i];
-  bond_of_.resize(2 * nb);
-  fill_.assign(b_first_.begin(), b_first_.end() - 1);
-  for (size_t k = 0; k < nb; ++k) {
-    // Entry 2k: the particle is the bond's i; 2k + 1: its j.
-    bond_of_[fill_[bonds.i[k]]++] = static_cast<uint32_t>(2 * k);
-    bond_of_[fill_[bonds.j[k]]++] = static_cast<uint32_t>(2 * k + 1);
-  }
-  bond_out_.resize(9 * nb);
   planned_bonds_ = nb;
 
   bool bounds_ok = bounds_valid_ && part_bounds_.size() == static_cast<size_t>(T) + 1 && part_bounds_[0] == 0 &&
@@ -312,7 +312,7 @@ void World::plan() {
           const double rs = ri + p.radius[j];
           w += (p.pos[j] - xi).squaredNorm() < rs * rs ? 8.0 : 1.0;
         }
-        weight_[i] += w + 7.0 * (b_first_[i + 1] - b_first_[i]);
+        weight_[i] += w + 7.0 * bond_count[i];
       }
       for (size_t k = 0; k < wall_contacts.size(); ++k) weight_[wall_contacts.particle[k]] += 4.0;
       double total = 0.0;
@@ -337,8 +337,10 @@ void World::plan() {
     pl.begin = part_bounds_[t];
     pl.end = part_bounds_[t + 1];
     pl.hi = pl.end - 1;
-    for (int32_t i = pl.begin; i < pl.end; ++i)
+    for (int32_t i = pl.begin; i < pl.end; ++i) {
       if (c_first_[i + 1] > c_first_[i]) pl.hi = std::max(pl.hi, contacts.j[c_first_[i + 1] - 1]);
+      for (int32_t q = bb_first_[i]; q < bb_first_[i + 1]; ++q) pl.hi = std::max(pl.hi, bonds.j[bond_by_i_[q]]);
+    }
     pl.defer_hi = std::min(defer, pl.end - 1);
     defer = std::max(defer, pl.hi);
     PartitionScratch& sc = scratch_[t];
@@ -372,36 +374,6 @@ void World::plan_walls() {
   }
 }
 
-namespace {
-
-// Force and torque on particle j, written by the partition that owns it or spilled into the
-// partition's buffer (added by the owner after the barrier).
-struct Sink {
-  Vec3* force;
-  Vec3* torque;
-  double* spill;
-  int32_t end;
-  inline void add(int32_t j, const Vec3& f, const Vec3& t) const {
-    if (j < end) {
-      // Both loads before both stores: force and torque are arrays of one size, so force[j] and
-      // torque[j] share their address bits below 4 KiB, and a load of torque[j] issued after the
-      // store to force[j] would wait on it (4K aliasing).
-      const Vec3 f0 = force[j], t0 = torque[j];
-      force[j] = f0 + f;
-      torque[j] = t0 + t;
-    } else {
-      double* s = spill + 6 * static_cast<size_t>(j - end);
-      s[0] += f.x();
-      s[1] += f.y();
-      s[2] += f.z();
-      s[3] += t.x();
-      s[4] += t.y();
-      s[5] += t.z();
-    }
-  }
-};
-
-}  // namespace
 
 template <bool kNormalDash, bool kShearDash, bool kExtras>
 void World::sweep_partition(int t) {
@@ -423,7 +395,7 @@ void World::sweep_partition(int t) {
   const int32_t* const cj = contacts.j.data();
   Vec3* const shear = contacts.shear.data();
   uint8_t* const flag = c_flag_.data();
-  const Sink sink{force, torque, sc.spill.data(), pl.end};
+  const ForceSink sink{force, torque, sc.spill.data(), pl.end};
   PairBatch& pb = sc.batch[0];
 
   const double dt = dt_s;
@@ -438,6 +410,7 @@ void World::sweep_partition(int t) {
     int32_t lim = i1 - 1;  // largest particle index this block writes to
     for (int32_t i = i0; i < i1; ++i)
       if (c_first_[i + 1] > c_first_[i]) lim = std::max(lim, cj[c_first_[i + 1] - 1]);
+    for (int32_t q = bb_first_[i0]; q < bb_first_[i1]; ++q) lim = std::max(lim, bonds.j[bond_by_i_[q]]);
     for (const int32_t z = std::min(lim, pl.end - 1); zeroed <= z; ++zeroed) {
       force[zeroed].setZero();
       torque[zeroed].setZero();
@@ -547,6 +520,8 @@ void World::sweep_partition(int t) {
       }
     }
     if (m > 0) contact_batch(m);
+    // The block's bonds, while its particles and their neighbours are in cache.
+    bond_block(t, i0, i1);
 
     // Walls touching the block's particles (always owned).
     for (; wp < pl.wall_end && wall_contacts.particle[wp] < i1; ++wp) {
@@ -629,20 +604,6 @@ void World::integrate_range(int t, int32_t i0, int32_t i1, bool add_spill) {
         M += Vec3(sp[3], sp[4], sp[5]);
       }
     }
-    // Bonds, in bond order (their forces were computed before the sweep).
-    for (int32_t q = b_first_[i]; q < b_first_[i + 1]; ++q) {
-      const uint32_t e = bond_of_[q];
-      const size_t k = e >> 1;
-      if (bonds.state[k] != kBondIntact) continue;
-      const double* o = bond_out_.data() + 9 * k;
-      if (e & 1) {  // i is the bond's j
-        F += Vec3(o[0], o[1], o[2]);
-        M += Vec3(o[6], o[7], o[8]);
-      } else {
-        F -= Vec3(o[0], o[1], o[2]);
-        M += Vec3(o[3], o[4], o[5]);
-      }
-    }
     if (static_cast<size_t>(i) < n_ext) F += external_force[i];
     p.force[i] = F;
     p.torque[i] = M;
@@ -671,19 +632,11 @@ void World::run_sweep() {
     const PartitionPlan& pl = parts_[t];
     integrate_range(t, pl.begin, std::min(pl.defer_hi, pl.end - 1) + 1, true);
   };
-  // Bonds first, each into its own slot (any split gives the same numbers); the sweep gathers
-  // them per particle.
-  const size_t nb = bonds.size();
-  auto bond_chunk = [&](int t) { bond_range(nb * t / T, nb * (t + 1) / T, bond_out_.data()); };
 #ifdef _OPENMP
   if (T > 1 && p.size() >= kParallelMin) {
 #pragma omp parallel num_threads(T)
     {
       const int tid = omp_get_thread_num(), nth = omp_get_num_threads();
-      if (nb) {
-        for (int t = tid; t < T; t += nth) bond_chunk(t);
-#pragma omp barrier
-      }
       for (int t = tid; t < T; t += nth) sweep_partition<kNormalDash, kShearDash, kExtras>(t);
 #pragma omp barrier
       for (int t = tid; t < T; t += nth) deferred(t);
@@ -691,8 +644,6 @@ void World::run_sweep() {
     return;
   }
 #endif
-  if (nb)
-    for (int t = 0; t < T; ++t) bond_chunk(t);
   for (int t = 0; t < T; ++t) sweep_partition<kNormalDash, kShearDash, kExtras>(t);
   for (int t = 0; t < T; ++t) deferred(t);
 }

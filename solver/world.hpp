@@ -168,7 +168,8 @@ class World {
   // The parallel-bond law at the current state and step dt_s. bond_one: bond k alone, false when
   // it is broken (now or before); force on j f_j (on i: -f_j) and the torques. bond_range: the
   // same law on the bonds [k0, k1) in vectorised batches, bit for bit bond_one's results; writes
-  // (f_j, t_i, t_j) of each intact bond k to out[9 k .. 9 k + 8]. The step uses bond_range.
+  // (f_j, t_i, t_j) of each intact bond k to out[9 k .. 9 k + 8]. The step runs the same batches
+  // inside its force sweep (bond_block).
   bool bond_one(size_t k, Vec3& f_j, Vec3& t_i, Vec3& t_j);
   void bond_range(size_t k0, size_t k1, double* out);
 
@@ -200,6 +201,7 @@ class World {
   struct alignas(64) PartitionScratch {
     std::vector<double> spill;              // 6 doubles (force, torque) per particle in [end, hi]
     std::vector<PairBatch> batch = std::vector<PairBatch>(1);  // the contact law's operands
+    std::vector<BondBatch> bond_batch = std::vector<BondBatch>(1);  // the bond law's operands
     std::vector<Vec3> wall_force;           // per wall
     std::vector<double> wall_normal;        // per wall: the normal parts of its contact forces
     std::vector<int> wall_contacts;
@@ -210,6 +212,9 @@ class World {
   template <bool kNormalDash, bool kShearDash, bool kExtras>
   void sweep_partition(int t);
   void integrate_range(int t, int32_t i0, int32_t i1, bool add_spill);
+  // The bond law on the intact bonds whose first particle lies in [i0, i1) (partition t's block),
+  // their loads added to the particles as the contact pairs' are.
+  void bond_block(int t, int32_t i0, int32_t i1);
   void force_sweep();
   void plan();
   void plan_walls();
@@ -237,9 +242,10 @@ class World {
   bool bounds_valid_ = false;
   std::vector<int32_t> c_first_;       // CSR: contacts of particle i are [c_first_[i], c_first_[i+1])
   std::vector<uint8_t> c_flag_;        // 1: the pair's shear force may be non-zero
-  std::vector<int32_t> b_first_;       // CSR: bonds of particle i are bond_of_[b_first_[i] .. b_first_[i+1])
-  std::vector<uint32_t> bond_of_;      // 2 k (the particle is bond k's i) or 2 k + 1 (its j), k ascending
-  std::vector<double> bond_out_;       // per bond: force on j, torque on i, torque on j (this step)
+  // CSR of the bonds by their first particle i (< j): bonds of i are bond_by_i_[bb_first_[i] ..
+  // bb_first_[i+1]), k ascending. The sweep runs them with i's block, like i's contact pairs.
+  std::vector<int32_t> bb_first_;
+  std::vector<int32_t> bond_by_i_;
   size_t planned_bonds_ = 0;
   std::vector<int32_t> part_bounds_;   // T + 1 partition boundaries (saved: restarts repeat them)
   std::vector<PartitionPlan> parts_;
@@ -250,6 +256,7 @@ class World {
   std::vector<int32_t> new_wall_, new_particle_;
   std::vector<std::vector<int32_t>> wall_parts_;
   std::vector<double> weight_;
+  std::vector<int32_t> bond_count_;
   mutable std::vector<double> kt_, kr_;
 };
 
