@@ -271,24 +271,21 @@ inline bool commit_bond(const BondBatch& b, int q, BondList& bl, size_t k) {
   return true;
 }
 
-}  // namespace
-
-void World::bond_range(size_t k0, size_t k1, double* const out) {
-  BondList& bl = bonds;
-  BondBatch b;
+// The bond law on the intact bonds among bond_at(q), q in [q0, q1), in batches; then
+// loads(b, q) for every lane q whose bond holds (a breaking bond is marked and zeroed).
+template <class BondAt, class Loads>
+void run_bond_batches(World& w, BondBatch& b, size_t q0, size_t q1, BondAt bond_at, Loads loads) {
+  BondList& bl = w.bonds;
   auto run = [&](int m) {
-    gather_bonds(b, m, bl, p);
-    bond_law(b, m, dt_s, bl.moment_factor, bl.mohr_coulomb);
-    for (int q = 0; q < m; ++q) {
-      const size_t k = static_cast<size_t>(b.bond[q]);
-      if (!commit_bond(b, q, bl, k)) continue;
-      double* o = out + 9 * k;
-      for (int c = 0; c < 9; ++c) o[c] = b.out[c][q];
-    }
+    gather_bonds(b, m, bl, w.p);
+    bond_law(b, m, w.dt_s, bl.moment_factor, bl.mohr_coulomb);
+    for (int q = 0; q < m; ++q)
+      if (commit_bond(b, q, bl, static_cast<size_t>(b.bond[q]))) loads(q);
   };
   int m = 0;
-  for (size_t k = k0; k < k1; ++k) {
-    b.bond[m] = static_cast<int32_t>(k);
+  for (size_t q = q0; q < q1; ++q) {
+    const int32_t k = bond_at(q);
+    b.bond[m] = k;
     m += bl.state[k] == kBondIntact;
     if (m == BondBatch::kSize) {
       run(m);
@@ -298,40 +295,36 @@ void World::bond_range(size_t k0, size_t k1, double* const out) {
   if (m > 0) run(m);
 }
 
+}  // namespace
+
+void World::bond_range(size_t k0, size_t k1, double* const out) {
+  BondBatch b;
+  run_bond_batches(
+      *this, b, k0, k1, [](size_t k) { return static_cast<int32_t>(k); },
+      [&](int q) {
+        double* o = out + 9 * static_cast<size_t>(b.bond[q]);
+        for (int c = 0; c < 9; ++c) o[c] = b.out[c][q];
+      });
+}
+
 void World::bond_block(int t, int32_t i0, int32_t i1) {
   const int32_t q0 = bb_first_[i0], q1 = bb_first_[i1];
   if (q0 == q1) return;
-  BondList& bl = bonds;
   PartitionScratch& sc = scratch_[t];
   BondBatch& b = sc.bond_batch[0];
   Vec3* const force = p.force.data();
   Vec3* const torque = p.torque.data();
   const ForceSink sink{force, torque, sc.spill.data(), parts_[t].end};
-  auto run = [&](int m) {
-    gather_bonds(b, m, bl, p);
-    bond_law(b, m, dt_s, bl.moment_factor, bl.mohr_coulomb);
-    for (int q = 0; q < m; ++q) {
-      const size_t k = static_cast<size_t>(b.bond[q]);
-      if (!commit_bond(b, q, bl, k)) continue;
-      // i is owned by this partition (the block's particle); j may lie beyond it.
-      const int32_t i = b.pi[q], j = b.pj[q];
-      const Vec3 f(b.out[0][q], b.out[1][q], b.out[2][q]);
-      force[i] -= f;
-      torque[i] += Vec3(b.out[3][q], b.out[4][q], b.out[5][q]);
-      sink.add(j, f, Vec3(b.out[6][q], b.out[7][q], b.out[8][q]));
-    }
-  };
-  int m = 0;
-  for (int32_t q = q0; q < q1; ++q) {
-    const int32_t k = bond_by_i_[q];
-    b.bond[m] = k;
-    m += bl.state[k] == kBondIntact;
-    if (m == BondBatch::kSize) {
-      run(m);
-      m = 0;
-    }
-  }
-  if (m > 0) run(m);
+  run_bond_batches(
+      *this, b, q0, q1, [&](size_t q) { return bond_by_i_[q]; },
+      [&](int q) {
+        // i is owned by this partition (the block's particle); j may lie beyond it.
+        const int32_t i = b.pi[q], j = b.pj[q];
+        const Vec3 f(b.out[0][q], b.out[1][q], b.out[2][q]);
+        force[i] -= f;
+        torque[i] += Vec3(b.out[3][q], b.out[4][q], b.out[5][q]);
+        sink.add(j, f, Vec3(b.out[6][q], b.out[7][q], b.out[8][q]));
+      });
 }
 
 }  // namespace conedem
