@@ -2,6 +2,8 @@
 #include <catch2/catch.hpp>
 #include <cmath>
 #include <cstring>
+#include <random>
+#include <sstream>
 
 #include "solver/sample.hpp"
 #include "solver/world.hpp"
@@ -309,4 +311,45 @@ TEST_CASE("the batched bond law gives bond_one's results bit for bit, failures i
     CHECK(n_shear > 5);
     CHECK(n_bonds - n_tension - n_shear - (n_bonds + 10) / 11 > 30);
   }
+}
+
+TEST_CASE("a loaded bonded sample on two threads repeats and restarts bit for bit", "[bonds][determinism][checkpoint]") {
+  // Enough particles (1210) for the partitions to run in parallel, bonds that carry load and some
+  // that break while the step runs them inside the partitioned sweep.
+  Scenario s;
+  s.threads = 2;
+  s.container.side_m = 0.05;
+  s.container.height_m = 0.06;
+  World base = make_world(s);
+  for (int k = 0; k < 10; ++k)
+    for (int iy = 0; iy < 11; ++iy)
+      for (int ix = 0; ix < 11; ++ix)
+        base.add_particle(Vec3(-0.02 + 0.004 * ix, -0.02 + 0.004 * iy, 0.002 + 0.004 * k), 0.002, 2650, 0);
+  BondLayerProps weak;
+  weak.tensile_strength_pa = weak.shear_strength_pa = 2e4;
+  base.bonds.props.push_back(weak);
+  const size_t n_bonds = base.install_bonds(1e-4, 1.0, [](const Vec3&) { return uint8_t{0}; });
+  REQUIRE(base.p.size() == 1210);
+  REQUIRE(n_bonds == 2 * 10 * 11 * 10 + 11 * 11 * 9);  // the lattice's nearest neighbours
+  std::mt19937_64 gen(3);
+  std::uniform_real_distribution<double> u(-0.05, 0.05);
+  for (auto& v : base.p.vel) v = Vec3(u(gen), u(gen), u(gen));
+
+  World a = base, b = base;
+  a.run(3000);
+  b.run(3000);
+  CHECK(a.state_hash() == b.state_hash());
+  const BondCounts c = a.bonds.counts();
+  CHECK(c.intact > 0);
+  CHECK(c.broken_tension + c.broken_shear > 0);
+
+  World first = base;
+  first.run(1500);
+  std::stringstream buf;
+  first.save(buf);
+  World resumed;
+  resumed.load(buf);
+  resumed.run(1500);
+  CHECK(resumed.state_hash() == a.state_hash());
+  CHECK(resumed.bonds.counts().intact == c.intact);
 }
