@@ -142,80 +142,121 @@ SimulatedSpread simulated_spread(const std::vector<std::vector<double>>& reps, s
   return out;
 }
 
-double pooled_lag1_correlation(const std::vector<std::vector<double>>& reps) {
-  if (reps.size() < 2) return 0.0;
-  const size_t n = reps[0].size();
-  std::vector<double> mean(n, 0.0), sd(n, 0.0);
-  for (const auto& r : reps)
-    for (size_t k = 0; k < n; ++k) mean[k] += r[k] / reps.size();
-  for (const auto& r : reps)
-    for (size_t k = 0; k < n; ++k) sd[k] += (r[k] - mean[k]) * (r[k] - mean[k]) / (reps.size() - 1);
-  double num = 0.0, den = 0.0;
-  for (const auto& r : reps) {
-    std::vector<double> d(n);
-    for (size_t k = 0; k < n; ++k) d[k] = sd[k] > 0.0 ? (r[k] - mean[k]) / std::sqrt(sd[k]) : 0.0;
-    for (size_t k = 0; k < n; ++k) den += d[k] * d[k];
-    for (size_t k = 0; k + 1 < n; ++k) num += d[k] * d[k + 1];
-  }
-  return den > 0.0 ? std::clamp(num / den, 0.0, 0.9) : 0.0;
-}
-
 namespace {
 
-// The AR(1) whitening of standardised residuals: w_1 = z_1, w_k = (z_k - rho z_{k-1}) / sqrt(1 - rho^2).
-Eigen::MatrixXd whitening(size_t n, double rho) {
-  Eigen::MatrixXd L = Eigen::MatrixXd::Zero(static_cast<Eigen::Index>(n), static_cast<Eigen::Index>(n));
-  const double s = 1.0 / std::sqrt(1.0 - rho * rho);
-  for (size_t k = 0; k < n; ++k) {
-    const auto i = static_cast<Eigen::Index>(k);
-    if (k == 0) {
-      L(i, i) = 1.0;
-    } else {
-      L(i, i) = s;
-      L(i, i - 1) = -rho * s;
-    }
-  }
-  return L;
+// w = W z with W = L^-1, C = L L^T: whitened residuals are N(0, I) when z ~ N(0, C). For the
+// AR(1) correlation rho^|i-j| this W is the familiar w_1 = z_1, w_k = (z_k - rho z_{k-1}) /
+// sqrt(1 - rho^2).
+Eigen::MatrixXd whitener(const Eigen::MatrixXd& corr) {
+  const Eigen::LLT<Eigen::MatrixXd> llt(corr);
+  if (llt.info() != Eigen::Success) throw std::runtime_error("the residuals' correlation matrix is not positive definite");
+  return llt.matrixL().solve(Eigen::MatrixXd::Identity(corr.rows(), corr.cols()));
 }
 
-double whitened_q(const std::vector<double>& z, double rho) {
-  double q = 0.0;
-  for (size_t k = 0; k < z.size(); ++k) {
-    const double w = k == 0 ? z[0] : (z[k] - rho * z[k - 1]) / std::sqrt(1.0 - rho * rho);
-    q += w * w;
-  }
-  return q;
+double whitened_q(const std::vector<double>& z, const Eigen::MatrixXd& w) {
+  return (w * Eigen::Map<const Eigen::VectorXd>(z.data(), static_cast<Eigen::Index>(z.size()))).squaredNorm();
 }
 
 }  // namespace
 
+Eigen::MatrixXd ar1_correlation(size_t n, double rho) {
+  const auto ni = static_cast<Eigen::Index>(n);
+  Eigen::MatrixXd c(ni, ni);
+  for (Eigen::Index i = 0; i < ni; ++i)
+    for (Eigen::Index j = 0; j < ni; ++j) c(i, j) = std::pow(rho, static_cast<double>(std::abs(i - j)));
+  return c;
+}
+
+Eigen::MatrixXd residual_correlation(const std::vector<double>& field_se_mpa, double field_rho,
+                                     const std::vector<double>& sim_sd_mpa, double sim_rho,
+                                     const std::vector<double>& sigma_mpa) {
+  const size_t n = sigma_mpa.size();
+  const Eigen::MatrixXd cf = ar1_correlation(n, std::clamp(field_rho, 0.0, 0.9));
+  const Eigen::MatrixXd cs = ar1_correlation(n, std::clamp(sim_rho, 0.0, 0.9));
+  Eigen::MatrixXd c(cf.rows(), cf.cols());
+  for (size_t i = 0; i < n; ++i)
+    for (size_t j = 0; j < n; ++j) {
+      const auto a = static_cast<Eigen::Index>(i), b = static_cast<Eigen::Index>(j);
+      c(a, b) = i == j ? 1.0
+                       : (cf(a, b) * field_se_mpa[i] * field_se_mpa[j] + cs(a, b) * sim_sd_mpa[i] * sim_sd_mpa[j]) /
+                             (sigma_mpa[i] * sigma_mpa[j]);
+    }
+  return c;
+}
+
 GapTest gap_test(const std::vector<double>& depth_m, const std::vector<double>& field_mpa,
                  const std::vector<double>& sim_mpa, const std::vector<double>& sigma_mpa, double rho, int n_params,
                  double alpha, double z_flag) {
+  return gap_test(depth_m, field_mpa, sim_mpa, sigma_mpa, ar1_correlation(depth_m.size(), std::clamp(rho, 0.0, 0.9)),
+                  n_params, alpha, z_flag);
+}
+
+GapTest gap_test(const std::vector<double>& depth_m, const std::vector<double>& field_mpa,
+                 const std::vector<double>& sim_mpa, const std::vector<double>& sigma_mpa, const Eigen::MatrixXd& corr,
+                 int n_params, double alpha, double z_flag) {
   GapTest t;
   t.depth_m = depth_m;
-  t.rho = std::clamp(rho, 0.0, 0.9);
   const size_t n = depth_m.size();
+  for (size_t k = 0; k + 1 < n; ++k)
+    t.rho += corr(static_cast<Eigen::Index>(k), static_cast<Eigen::Index>(k + 1)) / static_cast<double>(n - 1);
+  const Eigen::MatrixXd L = whitener(corr);
   for (size_t k = 0; k < n; ++k) {
     t.residual_mpa.push_back(field_mpa[k] - sim_mpa[k]);
     t.sigma_mpa.push_back(sigma_mpa[k]);
     t.z.push_back(t.residual_mpa[k] / sigma_mpa[k]);
   }
-  t.q_white = whitened_q(t.z, t.rho);
+  t.q_white = whitened_q(t.z, L);
   t.dof = std::max(1, static_cast<int>(n) - n_params);
-  t.p_value = chi_square_upper(t.q_white, t.dof);
+  t.p_omnibus = chi_square_upper(t.q_white, t.dof);
+  t.p_value = t.p_omnibus;
+  // Every candidate effect moves the profile smoothly with depth, and a smooth gap spread over
+  // many depths is diluted in the omnibus chi-square's n degrees of freedom (eight depths at
+  // z = -1 give Q = 8 on 9 dof: p = 0.5, though the signs alone are unlikely). Its projection on
+  // three smooth functions of depth keeps such a gap in 3 degrees of freedom. Under the null
+  // the whitened residuals are N(0, I), so the squared norm of their projection on any fixed
+  // 3-dimensional subspace is chi2(3); the base fit only removes part of that subspace (the
+  // test is then conservative). The basis is whitened like the residuals.
+  t.smooth_z.assign(n, 0.0);
+  if (n >= 5) {
+    const auto ni = static_cast<Eigen::Index>(n);
+    Eigen::MatrixXd basis(ni, 3);
+    const double d0 = depth_m.front(), d1 = depth_m.back();
+    for (Eigen::Index k = 0; k < ni; ++k) {
+      const double x = d1 > d0 ? 2.0 * (depth_m[static_cast<size_t>(k)] - d0) / (d1 - d0) - 1.0 : 0.0;
+      basis(k, 0) = 1.0;
+      basis(k, 1) = x;
+      basis(k, 2) = 0.5 * (3.0 * x * x - 1.0);
+    }
+    const Eigen::VectorXd z = Eigen::Map<const Eigen::VectorXd>(t.z.data(), ni);
+    const Eigen::MatrixXd bw = L * basis;
+    const Eigen::VectorXd w = L * z;
+    const Eigen::ColPivHouseholderQR<Eigen::MatrixXd> qr(bw);
+    const Eigen::VectorXd coef = qr.solve(w);
+    t.dof_smooth = static_cast<int>(qr.rank());
+    t.q_smooth = (bw * coef).squaredNorm();
+    t.p_smooth = chi_square_upper(t.q_smooth, t.dof_smooth);
+    const Eigen::VectorXd fit = basis * coef;
+    for (size_t k = 0; k < n; ++k) t.smooth_z[k] = fit(static_cast<Eigen::Index>(k));
+    t.p_value = std::min(1.0, 2.0 * std::min(t.p_omnibus, t.p_smooth));
+  }
   t.significant = t.p_value < alpha;
   if (!t.significant) return t;  // single depths beyond z_flag are expected by chance then
   // Runs of same-sign depths beyond z_flag; a lone depth counts only when clearly beyond it.
+  // A gap found by the smooth test alone may have no single depth beyond z_flag: its
+  // intervals are then where the fitted smooth gap exceeds one sigma, with a run's sign.
+  bool by_smooth = true;
+  for (double z : t.z) by_smooth = by_smooth && std::abs(z) <= z_flag;
+  const std::vector<double>& zs = by_smooth ? t.smooth_z : t.z;
+  const double threshold = by_smooth ? 1.0 : z_flag;
   size_t k = 0;
   while (k < n) {
-    if (std::abs(t.z[k]) <= z_flag) {
+    if (std::abs(zs[k]) <= threshold) {
       ++k;
       continue;
     }
-    const int sign = t.z[k] > 0 ? 1 : -1;
+    const int sign = zs[k] > 0 ? 1 : -1;
     size_t e = k;
-    while (e + 1 < n && std::abs(t.z[e + 1]) > z_flag && (t.z[e + 1] > 0 ? 1 : -1) == sign) ++e;
+    while (e + 1 < n && std::abs(zs[e + 1]) > threshold && (zs[e + 1] > 0 ? 1 : -1) == sign) ++e;
     double size = 0.0, rel = 0.0, zmax = 0.0;
     for (size_t q = k; q <= e; ++q) {
       size += t.residual_mpa[q];
@@ -223,7 +264,7 @@ GapTest gap_test(const std::vector<double>& depth_m, const std::vector<double>& 
       zmax = std::max(zmax, std::abs(t.z[q]));
     }
     const size_t count = e - k + 1;
-    if (count >= 2 || zmax > z_flag + 1.0)
+    if (count >= 2 || zmax > z_flag + 1.0 || by_smooth)
       t.flagged.push_back({{"top_m", depth_m[k]},
                            {"bottom_m", depth_m[e]},
                            {"sign", sign},
@@ -295,12 +336,21 @@ struct LinearFit {
 };
 
 LinearFit bounded_fit(const std::vector<size_t>& rows, const Eigen::VectorXd& r, const Eigen::MatrixXd& jb,
-                      const Eigen::VectorXd* je, double a_lo, double a_hi, const std::vector<double>& sigma, double rho,
-                      bool whiten) {
+                      const Eigen::VectorXd* je, double a_lo, double a_hi, const std::vector<double>& sigma,
+                      const Eigen::MatrixXd* corr) {
   const auto m = static_cast<Eigen::Index>(rows.size());
   Eigen::MatrixXd D = Eigen::MatrixXd::Zero(m, m);
   for (Eigen::Index i = 0; i < m; ++i) D(i, i) = 1.0 / sigma[rows[static_cast<size_t>(i)]];
-  const Eigen::MatrixXd W = whiten ? Eigen::MatrixXd(whitening(rows.size(), rho) * D) : D;
+  Eigen::MatrixXd W = D;
+  if (corr) {
+    // The rows' own block of the correlation: the marginal of the whole profile's noise.
+    Eigen::MatrixXd sub(m, m);
+    for (Eigen::Index i = 0; i < m; ++i)
+      for (Eigen::Index j = 0; j < m; ++j)
+        sub(i, j) = (*corr)(static_cast<Eigen::Index>(rows[static_cast<size_t>(i)]),
+                            static_cast<Eigen::Index>(rows[static_cast<size_t>(j)]));
+    W = whitener(sub) * D;
+  }
   Eigen::VectorXd rr(m);
   Eigen::MatrixXd jj(m, jb.cols());
   Eigen::VectorXd ee = Eigen::VectorXd::Zero(m);
@@ -343,7 +393,7 @@ double held_out_error(const Eigen::VectorXd& r, const Eigen::MatrixXd& jb, const
     std::vector<size_t> train, test;
     for (size_t k = 0; k < n; ++k) (k >= lo && k < hi ? test : train).push_back(k);
     if (test.empty() || train.size() <= static_cast<size_t>(jb.cols() + (je ? 1 : 0))) continue;
-    const LinearFit fit = bounded_fit(train, r, jb, je, a_lo, a_hi, sigma, 0.0, false);
+    const LinearFit fit = bounded_fit(train, r, jb, je, a_lo, a_hi, sigma, nullptr);
     // Refit to recover the coefficients, then predict the held-out rows.
     const auto m = static_cast<Eigen::Index>(train.size());
     Eigen::MatrixXd A(m, jb.cols());
@@ -422,9 +472,28 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
     const double sd_k = std::max(sd[k], sd_floor);
     sigma[k] = std::max(1e-3, std::sqrt(sd_k * sd_k / n_probes[k] + sim_sd[k] * sim_sd[k]));
   }
-  const double rho = std::max(pooled_lag1_correlation(reps), dspec.field_rho);
+  // The field's own correlation where the data carry it (probe series), at the compared step.
+  double field_rho = dspec.field_rho;
+  std::string field_rho_source = "assumed (diagnosis.field_rho)";
+  if (data.metadata.is_object() && data.metadata.contains("probe_lag1_correlation") &&
+      data.metadata.contains("probe_lag_m") && n > 1) {
+    const double r1 = data.metadata["probe_lag1_correlation"].get<double>();
+    const double lag = data.metadata["probe_lag_m"].get<double>();
+    if (lag > 0.0 && r1 >= 0.0) {
+      field_rho = std::clamp(std::pow(r1, (depth[1] - depth[0]) / lag), 0.0, 0.9);
+      field_rho_source = "probes";
+    }
+  }
+  const double replicate_rho = pooled_lag1_correlation(reps);
+  // Field and simulation noise are independent, each AR(1) with its own correlation: their
+  // sum's correlation between two depths weighs each by its share of the variance there.
+  std::vector<double> field_se(n);
+  for (size_t k = 0; k < n; ++k) field_se[k] = std::max(sd[k], sd_floor) / std::sqrt(static_cast<double>(n_probes[k]));
+  const Eigen::MatrixXd corr = residual_correlation(field_se, field_rho, sim_sd, replicate_rho, sigma);
+  const Eigen::MatrixXd corr_w = whitener(corr);
   const int p_base = static_cast<int>(base_spec.size());
-  const GapTest gap = gap_test(depth, field, sim0, sigma, rho, p_base, dspec.alpha, dspec.z_flag);
+  const GapTest gap = gap_test(depth, field, sim0, sigma, corr, p_base, dspec.alpha, dspec.z_flag);
+  const double rho = gap.rho;
   log("gap test: Q = " + std::to_string(gap.q_white) + ", dof " + std::to_string(gap.dof) + ", p = " +
       std::to_string(gap.p_value));
   const double bic0 = gap.q_white + p_base * std::log(static_cast<double>(n));
@@ -505,7 +574,7 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
       return je;
     };
     Eigen::VectorXd je = column(placed, step);
-    LinearFit fit = bounded_fit(all, r, jb, &je, a_lo, a_hi, sigma, rho, true);
+    LinearFit fit = bounded_fit(all, r, jb, &je, a_lo, a_hi, sigma, &corr);
     if (e == "compacted_layer") {
       for (double top : {layer_top - 0.5 * dz, layer_top})
         for (double bottom : {layer_bottom, layer_bottom + 0.5 * dz}) {
@@ -513,7 +582,7 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
           if (bottom - top < 0.005) continue;
           const Scenario where = place(top, bottom);
           const Eigen::VectorXd col = column(where, step);
-          const LinearFit f = bounded_fit(all, r, jb, &col, a_lo, a_hi, sigma, rho, true);
+          const LinearFit f = bounded_fit(all, r, jb, &col, a_lo, a_hi, sigma, &corr);
           if (f.q < fit.q) {
             fit = f;
             je = col;
@@ -527,7 +596,7 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
       // at the default, low stress), the better fit kept.
       const double by = 0.5 * (range.lower + range.upper) - mp.off;
       const Eigen::VectorXd col = column(placed, by);
-      const LinearFit f = bounded_fit(all, r, jb, &col, a_lo, a_hi, sigma, rho, true);
+      const LinearFit f = bounded_fit(all, r, jb, &col, a_lo, a_hi, sigma, &corr);
       if (f.q < fit.q) {
         fit = f;
         je = col;
@@ -615,7 +684,7 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
     for (const auto& row : refit["best"]["profile"]) sim1.push_back(row["sim_binned_mpa"].get<double>());
     std::vector<double> z1(n);
     for (size_t k = 0; k < n; ++k) z1[k] = (field[k] - sim1[k]) / sigma[k];
-    double q1 = whitened_q(z1, rho);
+    double q1 = whitened_q(z1, corr_w);
     json fitted = refit["best"]["parameters"];
     // With the base nested in it (mp.off_is_base; on the same packings the same profile) the
     // refit can never truly fit worse than the base. A short search on a chaotic DEM objective
@@ -697,8 +766,11 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
   json report{{"verdict", verdict},
               {"flagged_intervals", gap.flagged},
               {"candidates", candidates},
-              {"gap_test", {{"q_whitened", gap.q_white}, {"dof", gap.dof}, {"p_value", gap.p_value},
+              {"gap_test", {{"q_whitened", gap.q_white}, {"dof", gap.dof}, {"p_omnibus", gap.p_omnibus},
+                            {"q_smooth", gap.q_smooth}, {"dof_smooth", gap.dof_smooth}, {"p_smooth", gap.p_smooth},
+                            {"p_value", gap.p_value},
                             {"alpha", dspec.alpha}, {"significant", gap.significant}, {"rho", rho},
+                            {"field_rho", field_rho}, {"field_rho_source", field_rho_source}, {"replicate_rho", replicate_rho},
                             {"spread_c2_mpa", spread.c2_mpa}, {"spread_dof", spread.dof}}},
               {"base", {{"parameters", base["best"]["parameters"]}, {"objective", base["best"]["objective"]},
                         {"rms_z", rms0}, {"mare_pct", mare0}, {"criterion", bic0}, {"held_out_error", cv0}}},

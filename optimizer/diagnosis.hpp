@@ -19,6 +19,8 @@
 #include <string>
 #include <vector>
 
+#include <Eigen/Dense>
+
 #include "optimizer/calibration_objective.hpp"
 #include "optimizer/measured_profile.hpp"
 #include "solver/runs.hpp"
@@ -37,8 +39,11 @@ struct DiagnosisSpec {
   double bic_margin = 6.0;           // "strong" evidence on the BIC scale
   double cv_margin = 0.2;            // held-out error at least 20 % lower
   double class_bic_window = 2.0;     // candidates within this BIC of the best are indistinguishable
-  // Lag-1 correlation assumed for the field noise of neighbouring depths (a profile gives only
-  // mean, sd and n, not the probes' own correlation); the larger of it and the replicates' is used.
+  // Lag-1 correlation of the field noise between neighbouring compared depths, assumed where
+  // the data carry no probe series (a profile of mean, sd and n only). Where they do (an
+  // Eijkelkamp export, synthetic probes) the probes' own pooled correlation is used instead,
+  // carried to the compared depth step as r^(step / probe step). The residuals' correlation
+  // combines it with the replicates' (residual_correlation).
   double field_rho = 0.5;
 };
 
@@ -50,22 +55,41 @@ Scenario diagnosis_scenario_from_json(const json& j);
 // The statistics of step 2, separately testable.
 struct GapTest {
   std::vector<double> depth_m, residual_mpa, sigma_mpa, z;
-  double rho = 0.0;            // AR(1) correlation of neighbouring depths used for whitening
+  double rho = 0.0;            // mean correlation of neighbouring depths' z in the whitening
   double q_white = 0.0;        // sum of the whitened z^2
   int dof = 0;                 // depths minus fitted base parameters (at least 1)
-  double p_value = 1.0;        // P(chi2_dof >= q_white)
+  double p_omnibus = 1.0;      // P(chi2_dof >= q_white)
+  // The directed test against smooth gaps: the whitened residuals' projection on the whitened
+  // Legendre polynomials P0..P2 in depth (dof_smooth = 3; 0 below five depths, test skipped).
+  double q_smooth = 0.0;
+  int dof_smooth = 0;
+  double p_smooth = 1.0;       // P(chi2_dof_smooth >= q_smooth)
+  std::vector<double> smooth_z;  // the fitted smooth gap in units of sigma, per depth
+  double p_value = 1.0;        // both tests combined (Bonferroni): min(1, 2 min(p_omnibus, p_smooth))
   bool significant = false;
   // [{top_m, bottom_m, sign, size_mpa, size_pct, depths}]: empty unless the global test is significant.
   json flagged = json::array();
 };
+// corr: the correlation matrix of z_k = residual_k / sigma_k (unit diagonal); the residuals are
+// whitened by its Cholesky factor.
+GapTest gap_test(const std::vector<double>& depth_m, const std::vector<double>& field_mpa,
+                 const std::vector<double>& sim_mpa, const std::vector<double>& sigma_mpa, const Eigen::MatrixXd& corr,
+                 int n_params, double alpha, double z_flag);
+// The same with an AR(1) correlation rho^|i - j| (rho clamped to [0, 0.9]).
 GapTest gap_test(const std::vector<double>& depth_m, const std::vector<double>& field_mpa,
                  const std::vector<double>& sim_mpa, const std::vector<double>& sigma_mpa, double rho, int n_params,
                  double alpha, double z_flag);
+Eigen::MatrixXd ar1_correlation(size_t n, double rho);
+// The correlation of z_k = r_k / sigma_k when r is the sum of two independent AR(1) noises, the
+// field mean's (standard error field_se_k, lag-1 correlation field_rho) and the simulation's
+// (sim_sd_k, sim_rho): C_ij = (rho_f^|i-j| se_i se_j + rho_s^|i-j| ss_i ss_j) / (sigma_i sigma_j),
+// unit diagonal (sigma may be floored above the two's root sum of squares).
+Eigen::MatrixXd residual_correlation(const std::vector<double>& field_se_mpa, double field_rho,
+                                     const std::vector<double>& sim_sd_mpa, double sim_rho,
+                                     const std::vector<double>& sigma_mpa);
 
 // Upper tail of the chi-square distribution, P(X >= x) for `dof` degrees of freedom.
 double chi_square_upper(double x, double dof);
-// Lag-1 correlation of replicate deviations from their per-depth mean, pooled, in [0, 0.9].
-double pooled_lag1_correlation(const std::vector<std::vector<double>>& replicate_profiles);
 
 // The simulated seed-to-seed spread per depth from R replicate profiles of n depths. Each
 // depth's own sample sd has R - 1 degrees of freedom (one for two replicates: often far too

@@ -564,7 +564,17 @@ MeasuredProfile parse_profile(std::string_view content, std::optional<ProfileFor
 MeasuredProfile parse_profile_csv(std::string_view content) {
   const auto lines = split_lines(content);
   std::size_t i = 0;
-  while (i < lines.size() && is_comment_or_blank(lines[i])) ++i;
+  // A leading "# metadata: {...}" comment (write_profile_csv writes one) is read back, so that
+  // what a profile says of itself (its probes' correlation, a synthetic field's truth)
+  // survives the CSV; any other comment, or one that is not a JSON object, is skipped.
+  json metadata = json::object();
+  for (; i < lines.size() && is_comment_or_blank(lines[i]); ++i) {
+    const std::string_view t = trim(lines[i]);
+    constexpr std::string_view kTag = "# metadata:";
+    if (t.substr(0, kTag.size()) != kTag) continue;
+    json parsed = json::parse(t.substr(kTag.size()), nullptr, false);
+    if (parsed.is_object()) metadata = std::move(parsed);
+  }
   if (i == lines.size()) {
     throw ProfileError("no header line; expected a CSV header such as depth_m,ci_mpa,sd_mpa,n");
   }
@@ -645,6 +655,7 @@ MeasuredProfile parse_profile_csv(std::string_view content) {
   if (b.profile.depth_m.empty()) throw ProfileError("no usable depth: the CSV has a header but no data rows");
 
   b.profile.format = "csv";
+  b.profile.metadata = std::move(metadata);
   set_sources(b.profile.metadata, has(CsvColumn::sd), has(CsvColumn::n));
   validate_profile(b.profile);
   return std::move(b.profile);
@@ -662,6 +673,28 @@ MeasuredProfile profile_from_json(const json& value) {
   MeasuredProfile profile = JsonReader(nullptr).read(value);
   validate_profile(profile);
   return profile;
+}
+
+double pooled_lag1_correlation(const std::vector<std::vector<double>>& series) {
+  if (series.size() < 2) return 0.0;
+  const size_t n = series[0].size();
+  if (n < 2) return 0.0;
+  const double r = static_cast<double>(series.size());
+  std::vector<double> mean(n, 0.0), var(n, 0.0);
+  for (const auto& x : series)
+    for (size_t k = 0; k < n; ++k) mean[k] += x.at(k) / r;
+  for (const auto& x : series)
+    for (size_t k = 0; k < n; ++k) var[k] += (x[k] - mean[k]) * (x[k] - mean[k]) / (r - 1.0);
+  double num = 0.0, den = 0.0;
+  std::vector<double> d(n);
+  for (const auto& x : series) {
+    for (size_t k = 0; k < n; ++k) d[k] = var[k] > 0.0 ? (x[k] - mean[k]) / std::sqrt(var[k]) : 0.0;
+    for (size_t k = 0; k + 1 < n; ++k) {
+      num += d[k] * d[k + 1];
+      den += 0.5 * (d[k] * d[k] + d[k + 1] * d[k + 1]);
+    }
+  }
+  return den > 0.0 ? std::clamp(num / den, 0.0, 0.9) : 0.0;
 }
 
 MeasuredProfile parse_eijkelkamp(std::string_view content) {
@@ -825,6 +858,22 @@ MeasuredProfile parse_eijkelkamp(std::string_view content) {
     describe_speed(metadata["penetration_speed"].get<std::string>(), metadata);
   }
   metadata["depth_step_m"] = kDepthStep_m;
+  // The probes' own correlation along depth, over the depths every probe reached (the
+  // diagnosis' noise model of the field).
+  {
+    std::size_t common = n_depths;
+    for (const Probe& p : probes) {
+      std::size_t k = 0;
+      while (k < p.ci_mpa.size() && !std::isnan(p.ci_mpa[k])) ++k;
+      common = std::min(common, k);
+    }
+    std::vector<std::vector<double>> series;
+    for (const Probe& p : probes) series.emplace_back(p.ci_mpa.begin(), p.ci_mpa.begin() + static_cast<std::ptrdiff_t>(common));
+    if (probes.size() >= 2 && common >= 3) {
+      metadata["probe_lag1_correlation"] = pooled_lag1_correlation(series);
+      metadata["probe_lag_m"] = kDepthStep_m;
+    }
+  }
   metadata["probe_count"] = probes.size();
   metadata["probe_names"] = std::move(names);
   metadata["probes"] = std::move(probe_list);

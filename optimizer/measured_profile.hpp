@@ -53,6 +53,13 @@ struct MeasuredProfile {
   std::size_t size() const noexcept { return depth_m.size(); }
 };
 
+// Lag-1 correlation of series about their per-depth mean (probes of one plot, replicate
+// simulations), pooled over depths and series: each deviation is scaled by its depth's sample
+// sd (depths where every series agrees carry no weight), and the sum of products of
+// neighbours is divided by the mean of their squares, so that a series of n depths gives
+// n - 1 pairs to both. Clamped to [0, 0.9]; 0 for fewer than two series or two depths.
+double pooled_lag1_correlation(const std::vector<std::vector<double>>& series);
+
 // Guesses the format from content: an Eijkelkamp export by its title line or its
 // "PENETRATION DATA" marker, JSON by a leading '{' or '[', CSV otherwise.
 ProfileFormat detect_profile_format(std::string_view content);
@@ -72,7 +79,9 @@ MeasuredProfile parse_profile_json(std::string_view content);
 // line, then one tab-separated row per probe (name, position, one value per depth step
 // starting at depth 0, -1 where the probe stopped). The probes are combined per depth
 // into the mean, the sample standard deviation (n - 1; 0 where only one probe reached
-// that depth) and the count; depths no probe reached are dropped.
+// that depth) and the count; depths no probe reached are dropped. metadata gets the
+// probes' pooled lag-1 correlation over the depths every probe reached
+// ("probe_lag1_correlation", at the lag "probe_lag_m" = the file's depth step).
 MeasuredProfile parse_eijkelkamp(std::string_view content);
 
 // Reads a file and parses it (format detected unless given). ProfileError also covers

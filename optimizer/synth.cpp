@@ -73,6 +73,11 @@ MeasuredProfile synthesize_probes(const std::vector<double>& depth_m, const std:
                   {"probe_sd_mpa", noise.sd_mpa},
                   {"correlation_m", noise.correlation_m},
                   {"noise_seed", noise.seed}};
+  // What the diagnosis would read from a real export: the probes' correlation as measured.
+  if (nd >= 3) {
+    out.metadata["probe_lag1_correlation"] = pooled_lag1_correlation(reading);
+    out.metadata["probe_lag_m"] = depth_m[1] - depth_m[0];
+  }
   return out;
 }
 

@@ -98,11 +98,12 @@ int cmd_diagnose(int argc, char** argv) {
 }
 
 int cmd_blindcheck(int argc, char** argv) {
-  Args args(argc, argv, 2, {"config", "cases", "seed", "out", "model", "probes", "probe-sd-mpa", "cache"}, {"quiet"});
+  Args args(argc, argv, 2, {"config", "cases", "seed", "out", "model", "probes", "probe-sd-mpa", "correlation-m", "cache"},
+            {"quiet"});
   if (args.help()) {
     std::printf(
         "usage: conedem blindcheck --cases K --seed S --out DIR [--config FILE] [--model dem|surrogate]\n"
-        "                          [--probes P] [--probe-sd-mpa SD] [--cache DIR] [--quiet]\n\n"
+        "                          [--probes P] [--probe-sd-mpa SD] [--correlation-m L] [--cache DIR] [--quiet]\n\n"
         "Draws K cases (a random candidate effect or none, random parameters in a plausible range,\n"
         "a packing seed the diagnosis does not use), makes synthetic field data of each, diagnoses it\n"
         "without the answer and scores: top-1 identification (a class of indistinguishable effects\n"
@@ -113,7 +114,8 @@ int cmd_blindcheck(int argc, char** argv) {
         "                  'diagnosis'); default: the built-in small case of docs/diagnosis.md\n"
         "  --model M       dem (default) or surrogate: a closed-form stand-in with the effects'\n"
         "                  documented signatures, to check the statistics in seconds\n"
-        "  --probes P, --probe-sd-mpa SD   field-like noise of the synthetic data (16, 0.5 MPa)\n");
+        "  --probes P, --probe-sd-mpa SD   field-like noise of the synthetic data (16, 0.5 MPa)\n"
+        "  --correlation-m L   correlation length of a probe's deviation along depth (0.03 m)\n");
     return 0;
   }
   json config;
@@ -138,6 +140,8 @@ int cmd_blindcheck(int argc, char** argv) {
   opt.noise.sd_mpa = args.get_double("probe-sd-mpa", 0.5);
   if (opt.noise.probes < 2) throw UsageError("--probes must be >= 2");
   if (!(opt.noise.sd_mpa >= 0.0)) throw UsageError("--probe-sd-mpa must be >= 0");
+  opt.noise.correlation_m = args.get_double("correlation-m", opt.noise.correlation_m);
+  if (!(opt.noise.correlation_m > 0.0)) throw UsageError("--correlation-m must be > 0");
   const std::string model = args.get("model", "dem");
   if (model != "dem" && model != "surrogate") throw UsageError("--model must be dem or surrogate (got '" + model + "')");
   const std::string out = args.require("out");

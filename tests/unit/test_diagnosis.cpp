@@ -4,7 +4,9 @@
 // input refused naming the field.
 #include <catch2/catch.hpp>
 
+#include <algorithm>
 #include <cmath>
+#include <cstdint>
 
 #include <sys/wait.h>
 #include <unistd.h>
@@ -42,7 +44,8 @@ Scenario diagnosis_case(const json& diagnosis = json::object()) {
 
 // Field data: the surrogate with the given effect on a packing seed the diagnosis does not
 // use, 16 probes of sd 0.05 MPa.
-MeasuredProfile field_of(const std::string& effect, const std::vector<std::pair<std::string, double>>& settings) {
+MeasuredProfile field_of(const std::string& effect, const std::vector<std::pair<std::string, double>>& settings,
+                         std::uint64_t noise_seed = 5) {
   Scenario s = with_effect(diagnosis_case(), effect, settings);
   s.seed = 77;
   for (auto& layer : s.layers) layer.bond_tensile_strength_pa = 8e5;  // a = 8 MPa/m at every depth
@@ -53,7 +56,7 @@ MeasuredProfile field_of(const std::string& effect, const std::vector<std::pair<
   noise.probes = 16;
   noise.sd_mpa = 0.05;
   noise.correlation_m = 0.02;
-  noise.seed = 5;
+  noise.seed = noise_seed;
   return synthesize_probes(depths, sim.ci_mpa, noise);
 }
 
@@ -145,6 +148,91 @@ TEST_CASE("gap test: whitened chi-square, flagged intervals with sign and size",
   const GapTest quiet = gap_test(depth, {1.05, 0.95, 1.02, 1.0, 0.9, 1.1}, sim, sigma, 0.0, 1, 0.01, 2.0);
   CHECK_FALSE(quiet.significant);
   CHECK(quiet.flagged.empty());
+}
+
+TEST_CASE("gap test: a smooth gap spread over many depths is found by the directed test", "[diagnosis][analytic]") {
+  std::vector<double> depth, sim, sigma;
+  for (int k = 1; k <= 10; ++k) {
+    depth.push_back(0.01 * k);
+    sim.push_back(1.0);
+    sigma.push_back(0.1);
+  }
+  // The field 1.2 sigma below the model at every depth: Q = 14.4 on 9 dof (p = 0.11), but the
+  // constant lies in the smooth basis, so q_smooth = 14.4 on 3 dof (p = 0.0024; combined 0.0048).
+  std::vector<double> field(10, 1.0 - 0.12);
+  const GapTest t = gap_test(depth, field, sim, sigma, 0.0, 1, 0.01, 2.0);
+  CHECK(t.q_white == Approx(14.4));
+  CHECK(t.p_omnibus == Approx(chi_square_upper(14.4, 9)));
+  CHECK(t.p_omnibus > 0.1);
+  CHECK(t.dof_smooth == 3);
+  CHECK(t.q_smooth == Approx(14.4));
+  CHECK(t.p_value == Approx(2.0 * chi_square_upper(14.4, 3)));
+  CHECK(t.significant);
+  // No depth is beyond z_flag: the interval is where the fitted smooth gap exceeds one sigma.
+  REQUIRE(t.flagged.size() == 1);
+  CHECK(t.flagged[0]["top_m"] == 0.01);
+  CHECK(t.flagged[0]["bottom_m"].get<double>() == Approx(0.10));
+  CHECK(t.flagged[0]["sign"] == -1);
+  CHECK(t.flagged[0]["size_mpa"].get<double>() == Approx(-0.12));
+  // A zigzag of the same size has no smooth part: the directed test sees nothing.
+  for (size_t k = 0; k < field.size(); ++k) field[k] = 1.0 + (k % 2 ? 0.12 : -0.12);
+  const GapTest zig = gap_test(depth, field, sim, sigma, 0.0, 1, 0.01, 2.0);
+  CHECK(zig.q_smooth < 2.0);
+  CHECK_FALSE(zig.significant);
+}
+
+TEST_CASE("residual correlation: field and simulation noise weighed by their variance", "[diagnosis][analytic]") {
+  // Field only: the field's AR(1). Equal shares: the mean of the two correlations at each lag.
+  const std::vector<double> se = {0.3, 0.3, 0.3, 0.3}, none = {0, 0, 0, 0}, sigma = {0.3, 0.3, 0.3, 0.3};
+  const Eigen::MatrixXd field_only = residual_correlation(se, 0.8, none, 0.2, sigma);
+  CHECK(field_only(0, 1) == Approx(0.8));
+  CHECK(field_only(0, 3) == Approx(0.512));
+  const std::vector<double> half = {0.3 / std::sqrt(2.0), 0.3 / std::sqrt(2.0), 0.3 / std::sqrt(2.0), 0.3 / std::sqrt(2.0)};
+  const Eigen::MatrixXd mixed = residual_correlation(half, 0.8, half, 0.2, sigma);
+  CHECK(mixed(1, 2) == Approx(0.5 * (0.8 + 0.2)));
+  CHECK(mixed(0, 2) == Approx(0.5 * (0.64 + 0.04)));
+  CHECK(mixed(2, 2) == 1.0);
+  // Whitening by the Cholesky factor of an AR(1) correlation is the closed-form AR(1) filter.
+  const std::vector<double> depth = {0.01, 0.02, 0.03, 0.04}, zero = {0, 0, 0, 0}, one = {1, 1, 1, 1};
+  const std::vector<double> z = {0.5, -1.0, 2.0, 0.3};
+  const double rho = 0.6, s = 1.0 / std::sqrt(1 - rho * rho);
+  double q = z[0] * z[0];
+  for (size_t k = 1; k < 4; ++k) q += std::pow((z[k] - rho * z[k - 1]) * s, 2);
+  CHECK(gap_test(depth, z, zero, one, ar1_correlation(4, rho), 0, 0.01, 2.0).q_white == Approx(q));
+}
+
+TEST_CASE("gap test: the combined test keeps its level on correlated noise", "[diagnosis][analytic]") {
+  // Null residuals: AR(1) with the rho the test whitens by, no base fit. Each test alone has
+  // level alpha / 2 under Bonferroni, so the combined rejection rate lies in [alpha / 2, alpha].
+  Rng rng(17);
+  auto normal = [&] {
+    const double u1 = std::max(1e-300, rng.uniform()), u2 = rng.uniform();
+    return std::sqrt(-2 * std::log(u1)) * std::cos(2 * M_PI * u2);
+  };
+  const double rho = 0.5, alpha = 0.05;
+  std::vector<double> depth, sim, sigma;
+  for (int k = 1; k <= 15; ++k) {
+    depth.push_back(0.01 * k);
+    sim.push_back(0.0);
+    sigma.push_back(1.0);
+  }
+  const int draws = 4000;
+  int rejected = 0, rejected_smooth = 0;
+  std::vector<double> z(15);
+  for (int d = 0; d < draws; ++d) {
+    double e = normal();
+    for (size_t k = 0; k < z.size(); ++k) {
+      if (k) e = rho * e + std::sqrt(1 - rho * rho) * normal();
+      z[k] = e;
+    }
+    const GapTest t = gap_test(depth, z, sim, sigma, rho, 0, alpha, 2.0);
+    rejected += t.significant;
+    rejected_smooth += t.p_smooth < alpha;
+  }
+  // Binomial sd of a rate of 0.05 over 4000 draws: 0.0034.
+  CHECK(rejected_smooth / double(draws) == Approx(alpha).margin(0.012));
+  CHECK(rejected / double(draws) > alpha / 2 - 0.01);
+  CHECK(rejected / double(draws) < alpha + 0.01);
 }
 
 TEST_CASE("diagnosis spec errors name the field", "[diagnosis][config]") {
@@ -338,7 +426,21 @@ TEST_CASE("a planted lateral boundary is screened first and its refit recovers t
     CHECK(c["screen_rank"] == 1);
     REQUIRE(c["confirmed"] == true);
     CHECK(c["counts"] == true);
-    CHECK(c["params"]["lateral_boundary.lateral_stress_kpa"].get<double>() == Approx(40.0).epsilon(0.15));
   }
   CHECK(seen);
+  // One noise draw's refit scatters by about 20 % (33-51 kPa over nine draws of the probes):
+  // the recovery is judged on the median of nine.
+  std::vector<double> recovered;
+  for (std::uint64_t noise_seed = 1; noise_seed <= 9; ++noise_seed) {
+    const json r = run_diagnosis(diagnosis_case(), field_of("lateral_boundary", {{"lateral_stress_kpa", 40.0}}, noise_seed),
+                                 RunContext{}, {surrogate(), {}});
+    for (const auto& c : r["candidates"])
+      if (c["effect"] == "lateral_boundary" && c["confirmed"] == true && c["counts"] == true)
+        recovered.push_back(c["params"]["lateral_boundary.lateral_stress_kpa"].get<double>());
+  }
+  INFO("recovered stresses: " << json(recovered).dump());
+  REQUIRE(recovered.size() >= 7);
+  std::sort(recovered.begin(), recovered.end());
+  CHECK(recovered[recovered.size() / 2] == Approx(40.0).epsilon(0.10));
+  for (double kpa : recovered) CHECK(kpa == Approx(40.0).epsilon(0.35));
 }

@@ -114,6 +114,10 @@ TEST_CASE("profile: the real Eijkelkamp export gives per-depth mean, sd and coun
 
   // Values per cm from 0 to 81 cm; every depth was reached by at least one probe.
   REQUIRE(p.size() == rows.front().size());
+  // The probes' correlation along depth (0.8680 worked out from the file by a separate script:
+  // deviations from each centimetre's mean over its sd, neighbour products over mean squares).
+  CHECK(p.metadata["probe_lag1_correlation"].get<double>() == Approx(0.8680).margin(5e-4));
+  CHECK(p.metadata["probe_lag_m"].get<double>() == 0.01);
   CHECK(p.depth_m.front() == 0.0);
   CHECK(p.depth_m.back() == Approx(0.81));
 
@@ -415,6 +419,10 @@ TEST_CASE("profile: JSON and CSV writers round-trip", "[profile]") {
   CHECK(from_csv.ci_mpa == original.ci_mpa);
   CHECK(from_csv.sd_mpa == original.sd_mpa);
   CHECK(from_csv.n == original.n);
+  // The metadata comment reads back too (what the export said of its probes).
+  CHECK(from_csv.metadata == original.metadata);
+  // A comment that is not a JSON object is only a comment.
+  CHECK(parse_profile("# metadata: not json\ndepth_m,ci_mpa\n0,1\n").metadata["sd_mpa_source"] == "absent");
 }
 
 TEST_CASE("profile: format names and detection", "[profile]") {

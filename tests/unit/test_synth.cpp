@@ -64,6 +64,19 @@ TEST_CASE("synthetic probes: mean, sd and depth correlation of the AR(1) noise m
   const double var = sum2 / fields - (sum / fields) * (sum / fields);
   const double rho = std::exp(-0.02 / 0.02);
   CHECK(var == Approx(0.2 * 0.2 * 2 * (1 - rho) / 2).epsilon(0.1));  // the mean of 2 halves it
+  // The probes' correlation as a diagnosis reads it from an export: exp(-dz / L) between
+  // neighbours, estimated from 400 probes over 40 depths (sd of the estimate about 0.01).
+  std::vector<double> many_depths, flat;
+  for (int k = 1; k <= 40; ++k) {
+    many_depths.push_back(0.01 * k);
+    flat.push_back(5.0);
+  }
+  noise.probes = 400;
+  noise.correlation_m = 0.03;
+  noise.seed = 21;
+  const MeasuredProfile series = synthesize_probes(many_depths, flat, noise);
+  CHECK(series.metadata["probe_lag1_correlation"].get<double>() == Approx(std::exp(-0.01 / 0.03)).margin(0.03));
+  CHECK(series.metadata["probe_lag_m"].get<double>() == Approx(0.01));
   // Bad noise settings.
   noise.probes = 1;
   CHECK_THROWS_AS(synthesize_probes(depth, sim, noise), std::invalid_argument);
