@@ -40,19 +40,25 @@ MeasuredProfile synthesize_probes(const std::vector<double>& depth_m, const std:
   if (noise.probes < 2) throw std::invalid_argument("probes must be at least 2 (a standard deviation needs two)");
   if (!(noise.sd_mpa >= 0.0)) throw std::invalid_argument("the probe standard deviation must be >= 0");
   if (!(noise.correlation_m > 0.0)) throw std::invalid_argument("the correlation length must be > 0");
+  if (!(noise.cv >= 0.0)) throw std::invalid_argument("the coefficient of variation must be >= 0");
   const size_t nd = depth_m.size();
   std::vector<std::vector<double>> reading(static_cast<size_t>(noise.probes), std::vector<double>(nd));
   Gaussian g(noise.seed);
+  // The AR(1) sequence is drawn at sd s and rescaled per depth to its sd there (a factor of
+  // exactly 1 without cv, so such fields are unchanged by the option).
+  const double s = noise.sd_mpa > 0.0 ? noise.sd_mpa : 1.0;
   for (auto& probe : reading) {
     double e = 0.0;
     for (size_t k = 0; k < nd; ++k) {
       if (k == 0) {
-        e = noise.sd_mpa * g.next();
+        e = s * g.next();
       } else {
         const double rho = std::exp(-std::abs(depth_m[k] - depth_m[k - 1]) / noise.correlation_m);
-        e = rho * e + noise.sd_mpa * std::sqrt(1.0 - rho * rho) * g.next();
+        e = rho * e + s * std::sqrt(1.0 - rho * rho) * g.next();
       }
-      probe[k] = std::max(0.0, sim_mpa[k] + e);
+      const double cv_sd = noise.cv * std::max(0.0, sim_mpa[k]);
+      const double sd_k = noise.cv > 0.0 ? std::sqrt(noise.sd_mpa * noise.sd_mpa + cv_sd * cv_sd) : noise.sd_mpa;
+      probe[k] = std::max(0.0, sim_mpa[k] + e * (sd_k / s));
     }
   }
   MeasuredProfile out;
@@ -72,6 +78,7 @@ MeasuredProfile synthesize_probes(const std::vector<double>& depth_m, const std:
                   {"probes", noise.probes},
                   {"probe_sd_mpa", noise.sd_mpa},
                   {"correlation_m", noise.correlation_m},
+                  {"probe_cv", noise.cv},
                   {"noise_seed", noise.seed}};
   // What the diagnosis would read from a real export: the probes' correlation as measured.
   if (nd >= 3) {

@@ -16,14 +16,18 @@ struct ProbeNoise {
   int probes = 16;              // the Eijkelkamp series has 16
   double sd_mpa = 0.5;          // probe-to-probe standard deviation at a depth (the paper's ~0.5 MPa)
   double correlation_m = 0.03;  // correlation length of one probe's deviation along depth
+  // Coefficient of variation of the probes: a spread that grows with the cone index, as a
+  // field's does. The sd at a depth is sqrt(sd_mpa^2 + (cv sim)^2).
+  double cv = 0.0;
   std::uint64_t seed = 1;
 };
 
-// Probe k reads sim(z) + e_k(z), e_k a stationary Gaussian AR(1) sequence along the depths
-// (standard deviation sd_mpa, correlation exp(-dz / correlation_m) between neighbouring
-// depths), clipped at zero since a penetrologger reads no negative resistance. Returns the mean,
-// the sample standard deviation and the count per depth. Throws std::invalid_argument for
-// fewer than two probes, a negative sd or a non-positive correlation length.
+// Probe k reads sim(z) + e_k(z), e_k a Gaussian AR(1) sequence along the depths (standard
+// deviation sqrt(sd_mpa^2 + (cv sim(z))^2), correlation exp(-dz / correlation_m) between
+// neighbouring depths), clipped at zero since a penetrologger reads no negative resistance.
+// Returns the mean, the sample standard deviation and the count per depth. Throws
+// std::invalid_argument for fewer than two probes, a negative sd or cv or a non-positive
+// correlation length.
 MeasuredProfile synthesize_probes(const std::vector<double>& depth_m, const std::vector<double>& sim_mpa,
                                   const ProbeNoise& noise);
 

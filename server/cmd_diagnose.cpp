@@ -98,12 +98,13 @@ int cmd_diagnose(int argc, char** argv) {
 }
 
 int cmd_blindcheck(int argc, char** argv) {
-  Args args(argc, argv, 2, {"config", "cases", "seed", "out", "model", "probes", "probe-sd-mpa", "correlation-m", "cache"},
+  Args args(argc, argv, 2, {"config", "cases", "seed", "out", "model", "probes", "probe-sd-mpa", "correlation-m", "probe-cv", "cache"},
             {"quiet"});
   if (args.help()) {
     std::printf(
         "usage: conedem blindcheck --cases K --seed S --out DIR [--config FILE] [--model dem|surrogate]\n"
-        "                          [--probes P] [--probe-sd-mpa SD] [--correlation-m L] [--cache DIR] [--quiet]\n\n"
+        "                          [--probes P] [--probe-sd-mpa SD] [--correlation-m L]\n"
+        "                          [--probe-cv C] [--cache DIR] [--quiet]\n\n"
         "Draws K cases (a random candidate effect or none, random parameters in a plausible range,\n"
         "a packing seed the diagnosis does not use), makes synthetic field data of each, diagnoses it\n"
         "without the answer and scores: top-1 identification (a class of indistinguishable effects\n"
@@ -115,7 +116,8 @@ int cmd_blindcheck(int argc, char** argv) {
         "  --model M       dem (default) or surrogate: a closed-form stand-in with the effects'\n"
         "                  documented signatures, to check the statistics in seconds\n"
         "  --probes P, --probe-sd-mpa SD   field-like noise of the synthetic data (16, 0.5 MPa)\n"
-        "  --correlation-m L   correlation length of a probe's deviation along depth (0.03 m)\n");
+        "  --correlation-m L   correlation length of a probe's deviation along depth (0.03 m)\n"
+        "  --probe-cv C        probe spread growing with the CI: sd = sqrt(SD^2 + (C CI)^2) (0)\n");
     return 0;
   }
   json config;
@@ -142,6 +144,8 @@ int cmd_blindcheck(int argc, char** argv) {
   if (!(opt.noise.sd_mpa >= 0.0)) throw UsageError("--probe-sd-mpa must be >= 0");
   opt.noise.correlation_m = args.get_double("correlation-m", opt.noise.correlation_m);
   if (!(opt.noise.correlation_m > 0.0)) throw UsageError("--correlation-m must be > 0");
+  opt.noise.cv = args.get_double("probe-cv", 0.0);
+  if (!(opt.noise.cv >= 0.0)) throw UsageError("--probe-cv must be >= 0");
   const std::string model = args.get("model", "dem");
   if (model != "dem" && model != "surrogate") throw UsageError("--model must be dem or surrogate (got '" + model + "')");
   const std::string out = args.require("out");

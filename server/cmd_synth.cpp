@@ -27,13 +27,13 @@ std::pair<std::string, double> parse_setting(const std::string& text) {
 }  // namespace
 
 int cmd_synth(int argc, char** argv) {
-  Args args(argc, argv, 2, {"config", "effect", "set", "seed", "probes", "probe-sd-mpa", "correlation-m", "out", "cache"},
+  Args args(argc, argv, 2, {"config", "effect", "set", "seed", "probes", "probe-sd-mpa", "correlation-m", "probe-cv", "out", "cache"},
             {"list-effects", "quiet"});
   if (args.help()) {
     std::printf(
         "usage: conedem synth --list-effects\n"
         "       conedem synth --config FILE --effect NAME [--set KEY=VALUE ...] --seed S [--probes P]\n"
-        "                     [--probe-sd-mpa SD] [--correlation-m L] [--cache DIR] --out FILE\n\n"
+        "                     [--probe-sd-mpa SD] [--correlation-m L] [--probe-cv C] [--cache DIR] --out FILE\n\n"
         "Simulates the penetration test of the scenario with one candidate effect switched on (or\n"
         "'none'), on the packing of seed S, then draws P field-like probes around the simulated\n"
         "binned profile (each probe's deviation a correlated Gaussian sequence along depth, clipped\n"
@@ -47,6 +47,7 @@ int cmd_synth(int argc, char** argv) {
         "  --probes P         probes (default 16, as the Eijkelkamp series)\n"
         "  --probe-sd-mpa SD  probe-to-probe standard deviation (default 0.5 MPa, the paper's)\n"
         "  --correlation-m L  correlation length of a probe's deviation along depth (default 0.03 m)\n"
+        "  --probe-cv C       probe spread growing with the CI: sd = sqrt(SD^2 + (C CI)^2) (default 0)\n"
         "  --cache DIR        settled-sample cache\n");
     return 0;
   }
@@ -71,6 +72,8 @@ int cmd_synth(int argc, char** argv) {
   if (noise.probes < 2 || noise.probes > 1000) throw UsageError("--probes must be in [2, 1000]");
   if (!(noise.sd_mpa >= 0.0)) throw UsageError("--probe-sd-mpa must be >= 0");
   if (!(noise.correlation_m > 0.0)) throw UsageError("--correlation-m must be > 0");
+  noise.cv = args.get_double("probe-cv", 0.0);
+  if (!(noise.cv >= 0.0)) throw UsageError("--probe-cv must be >= 0");
   const std::string out = args.require("out");
 
   ProgressPrinter printer(args.has("quiet"));

@@ -77,6 +77,19 @@ TEST_CASE("synthetic probes: mean, sd and depth correlation of the AR(1) noise m
   const MeasuredProfile series = synthesize_probes(many_depths, flat, noise);
   CHECK(series.metadata["probe_lag1_correlation"].get<double>() == Approx(std::exp(-0.01 / 0.03)).margin(0.03));
   CHECK(series.metadata["probe_lag_m"].get<double>() == Approx(0.01));
+  // A spread growing with the cone index: sd = sqrt(sd_mpa^2 + (cv sim)^2) at each depth.
+  noise.probes = 20000;
+  noise.cv = 0.2;
+  noise.seed = 31;
+  const std::vector<double> deep = {10.0, 20.0};
+  const MeasuredProfile cv_field = synthesize_probes({0.01, 0.02}, deep, noise);
+  for (size_t k = 0; k < 2; ++k) {
+    CHECK(cv_field.ci_mpa[k] == Approx(deep[k]).margin(0.02 * deep[k]));
+    CHECK(cv_field.sd_mpa[k] == Approx(std::sqrt(0.2 * 0.2 + 0.04 * deep[k] * deep[k])).epsilon(0.03));
+  }
+  noise.cv = -0.1;
+  CHECK_THROWS_AS(synthesize_probes(depth, sim, noise), std::invalid_argument);
+  noise.cv = 0.0;
   // Bad noise settings.
   noise.probes = 1;
   CHECK_THROWS_AS(synthesize_probes(depth, sim, noise), std::invalid_argument);
