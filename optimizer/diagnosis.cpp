@@ -242,38 +242,38 @@ GapTest gap_test(const std::vector<double>& depth_m, const std::vector<double>& 
   t.significant = t.p_value < alpha;
   if (!t.significant) return t;  // single depths beyond z_flag are expected by chance then
   // Runs of same-sign depths beyond z_flag; a lone depth counts only when clearly beyond it.
-  // A gap found by the smooth test alone may have no single depth beyond z_flag: its
-  // intervals are then where the fitted smooth gap exceeds one sigma, with a run's sign.
-  bool by_smooth = true;
-  for (double z : t.z) by_smooth = by_smooth && std::abs(z) <= z_flag;
-  const std::vector<double>& zs = by_smooth ? t.smooth_z : t.z;
-  const double threshold = by_smooth ? 1.0 : z_flag;
-  size_t k = 0;
-  while (k < n) {
-    if (std::abs(zs[k]) <= threshold) {
-      ++k;
-      continue;
+  // A significant gap that no such run shows (the directed test finds a gap spread thinly over
+  // many depths) is flagged where its fitted smooth part exceeds one sigma.
+  auto flag_runs = [&](const std::vector<double>& zs, double threshold, bool lone_ok) {
+    size_t k = 0;
+    while (k < n) {
+      if (std::abs(zs[k]) <= threshold) {
+        ++k;
+        continue;
+      }
+      const int sign = zs[k] > 0 ? 1 : -1;
+      size_t e = k;
+      while (e + 1 < n && std::abs(zs[e + 1]) > threshold && (zs[e + 1] > 0 ? 1 : -1) == sign) ++e;
+      double size = 0.0, rel = 0.0, zmax = 0.0;
+      for (size_t q = k; q <= e; ++q) {
+        size += t.residual_mpa[q];
+        rel += field_mpa[q] != 0.0 ? t.residual_mpa[q] / field_mpa[q] : 0.0;
+        zmax = std::max(zmax, std::abs(t.z[q]));
+      }
+      const size_t count = e - k + 1;
+      if (count >= 2 || zmax > z_flag + 1.0 || lone_ok)
+        t.flagged.push_back({{"top_m", depth_m[k]},
+                             {"bottom_m", depth_m[e]},
+                             {"sign", sign},
+                             {"size_mpa", size / count},
+                             {"size_pct", 100.0 * rel / count},
+                             {"depths", count},
+                             {"max_abs_z", zmax}});
+      k = e + 1;
     }
-    const int sign = zs[k] > 0 ? 1 : -1;
-    size_t e = k;
-    while (e + 1 < n && std::abs(zs[e + 1]) > threshold && (zs[e + 1] > 0 ? 1 : -1) == sign) ++e;
-    double size = 0.0, rel = 0.0, zmax = 0.0;
-    for (size_t q = k; q <= e; ++q) {
-      size += t.residual_mpa[q];
-      rel += field_mpa[q] != 0.0 ? t.residual_mpa[q] / field_mpa[q] : 0.0;
-      zmax = std::max(zmax, std::abs(t.z[q]));
-    }
-    const size_t count = e - k + 1;
-    if (count >= 2 || zmax > z_flag + 1.0 || by_smooth)
-      t.flagged.push_back({{"top_m", depth_m[k]},
-                           {"bottom_m", depth_m[e]},
-                           {"sign", sign},
-                           {"size_mpa", size / count},
-                           {"size_pct", 100.0 * rel / count},
-                           {"depths", count},
-                           {"max_abs_z", zmax}});
-    k = e + 1;
-  }
+  };
+  flag_runs(t.z, z_flag, false);
+  if (t.flagged.empty()) flag_runs(t.smooth_z, 1.0, true);
   return t;
 }
 

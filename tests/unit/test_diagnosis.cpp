@@ -174,6 +174,14 @@ TEST_CASE("gap test: a smooth gap spread over many depths is found by the direct
   CHECK(t.flagged[0]["bottom_m"].get<double>() == Approx(0.10));
   CHECK(t.flagged[0]["sign"] == -1);
   CHECK(t.flagged[0]["size_mpa"].get<double>() == Approx(-0.12));
+  // One depth beyond z_flag but not clearly (a lone 2.5 sigma): no run of z flags anything, so
+  // the smooth part still marks the interval.
+  field[6] = 1.0 - 0.25;
+  const GapTest lone = gap_test(depth, field, sim, sigma, 0.0, 1, 0.01, 2.0);
+  CHECK(lone.significant);
+  REQUIRE(lone.flagged.size() == 1);
+  CHECK(lone.flagged[0]["sign"] == -1);
+  CHECK(lone.flagged[0]["depths"].get<int>() >= 8);
   // A zigzag of the same size has no smooth part: the directed test sees nothing.
   for (size_t k = 0; k < field.size(); ++k) field[k] = 1.0 + (k % 2 ? 0.12 : -0.12);
   const GapTest zig = gap_test(depth, field, sim, sigma, 0.0, 1, 0.01, 2.0);
