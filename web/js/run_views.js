@@ -276,9 +276,12 @@ async function diagnosisView(container, job, ctx) {
     color: f.sign > 0 ? "rgba(31,111,178,0.12)" : "rgba(210,86,30,0.14)" }));
   container.replaceChildren(
     h("p", { id: "diagnosis-verdict", class: "verdict" }, "Verdict: " + verdictText),
-    h("p", { class: "muted" }, `gap test: whitened chi-square ${fmtNumber(g.q_whitened)} on ${g.dof} degrees of freedom, ` +
-      `p = ${fmtNumber(g.p_value)} (${g.significant ? "significant" : "within the noise"} at ${g.alpha}); ` +
-      `neighbouring depths correlated with rho = ${fmtNumber(g.rho)}`),
+    h("p", { class: "muted" }, `gap test: whitened chi-square ${fmtNumber(g.q_whitened)} on ${g.dof} degrees of freedom` +
+      (g.dof_smooth ? ` (p = ${fmtNumber(g.p_omnibus)}), smooth part ${fmtNumber(g.q_smooth)} on ${g.dof_smooth} ` +
+        `(p = ${fmtNumber(g.p_smooth)}), combined` : "") +
+      ` p = ${fmtNumber(g.p_value)} (${g.significant ? "significant" : "within the noise"} at ${g.alpha}); ` +
+      `neighbouring depths correlated with rho = ${fmtNumber(g.rho)}` +
+      (g.field_rho_source ? ` (field ${fmtNumber(g.field_rho)}, ${g.field_rho_source}; replicates ${fmtNumber(g.replicate_rho)})` : "")),
     chart,
     h("h4", {}, "Flagged intervals"),
     r.flagged_intervals.length
