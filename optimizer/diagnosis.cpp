@@ -210,8 +210,8 @@ GapTest gap_test(const std::vector<double>& depth_m, const std::vector<double>& 
   t.p_omnibus = chi_square_upper(t.q_white, t.dof);
   t.p_value = t.p_omnibus;
   // Every candidate effect moves the profile smoothly with depth, and a smooth gap spread over
-  // many depths is diluted in the omnibus chi-square's n degrees of freedom (eight depths at
-  // z = -1 give Q = 8 on 9 dof: p = 0.5, though the signs alone are unlikely). Its projection on
+  // many depths is diluted in the omnibus chi-square's n degrees of freedom (ten independent
+  // depths at z = -1 give Q = 10 on 9 dof: p = 0.35, though ten equal signs are unlikely). Its projection on
   // three smooth functions of depth keeps such a gap in 3 degrees of freedom. Under the null
   // the whitened residuals are N(0, I), so the squared norm of their projection on any fixed
   // 3-dimensional subspace is chi2(3); the base fit only removes part of that subspace (the
