@@ -656,6 +656,9 @@ MeasuredProfile parse_profile_csv(std::string_view content) {
 
   b.profile.format = "csv";
   b.profile.metadata = std::move(metadata);
+  // The columns decide what is absent, whatever a read-back metadata line says of its source.
+  if (!has(CsvColumn::sd)) b.profile.metadata.erase("sd_mpa_source");
+  if (!has(CsvColumn::n)) b.profile.metadata.erase("n_source");
   set_sources(b.profile.metadata, has(CsvColumn::sd), has(CsvColumn::n));
   validate_profile(b.profile);
   return std::move(b.profile);

@@ -423,6 +423,9 @@ TEST_CASE("profile: JSON and CSV writers round-trip", "[profile]") {
   CHECK(from_csv.metadata == original.metadata);
   // A comment that is not a JSON object is only a comment.
   CHECK(parse_profile("# metadata: not json\ndepth_m,ci_mpa\n0,1\n").metadata["sd_mpa_source"] == "absent");
+  // A metadata line cannot claim a column the CSV lacks.
+  CHECK(parse_profile("# metadata: {\"sd_mpa_source\": \"probes\"}\ndepth_m,ci_mpa\n0,1\n").metadata["sd_mpa_source"] ==
+        "absent");
 }
 
 TEST_CASE("profile: format names and detection", "[profile]") {
