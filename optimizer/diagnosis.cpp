@@ -468,9 +468,11 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
   // A few probes' sd is a poor estimate where readings are few or clipped at zero (shallow
   // depths): it is floored at the objective's sd_floor_mpa before it becomes a standard error.
   const double sd_floor = base_spec.objective.sd_floor_mpa;
+  std::vector<double> field_se(n);  // the field mean's standard error
   for (size_t k = 0; k < n; ++k) {
     const double sd_k = std::max(sd[k], sd_floor);
     sigma[k] = std::max(1e-3, std::sqrt(sd_k * sd_k / n_probes[k] + sim_sd[k] * sim_sd[k]));
+    field_se[k] = sd_k / std::sqrt(static_cast<double>(n_probes[k]));
   }
   // The field's own correlation where the data carry it (probe series), at the compared step.
   double field_rho = dspec.field_rho;
@@ -487,13 +489,10 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
   const double replicate_rho = pooled_lag1_correlation(reps);
   // Field and simulation noise are independent, each AR(1) with its own correlation: their
   // sum's correlation between two depths weighs each by its share of the variance there.
-  std::vector<double> field_se(n);
-  for (size_t k = 0; k < n; ++k) field_se[k] = std::max(sd[k], sd_floor) / std::sqrt(static_cast<double>(n_probes[k]));
   const Eigen::MatrixXd corr = residual_correlation(field_se, field_rho, sim_sd, replicate_rho, sigma);
   const Eigen::MatrixXd corr_w = whitener(corr);
   const int p_base = static_cast<int>(base_spec.size());
   const GapTest gap = gap_test(depth, field, sim0, sigma, corr, p_base, dspec.alpha, dspec.z_flag);
-  const double rho = gap.rho;
   log("gap test: Q = " + std::to_string(gap.q_white) + ", dof " + std::to_string(gap.dof) + ", p = " +
       std::to_string(gap.p_value));
   const double bic0 = gap.q_white + p_base * std::log(static_cast<double>(n));
@@ -769,7 +768,7 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
               {"gap_test", {{"q_whitened", gap.q_white}, {"dof", gap.dof}, {"p_omnibus", gap.p_omnibus},
                             {"q_smooth", gap.q_smooth}, {"dof_smooth", gap.dof_smooth}, {"p_smooth", gap.p_smooth},
                             {"p_value", gap.p_value},
-                            {"alpha", dspec.alpha}, {"significant", gap.significant}, {"rho", rho},
+                            {"alpha", dspec.alpha}, {"significant", gap.significant}, {"rho", gap.rho},
                             {"field_rho", field_rho}, {"field_rho_source", field_rho_source}, {"replicate_rho", replicate_rho},
                             {"spread_c2_mpa", spread.c2_mpa}, {"spread_dof", spread.dof}}},
               {"base", {{"parameters", base["best"]["parameters"]}, {"objective", base["best"]["objective"]},

@@ -917,6 +917,15 @@ void validate_profile(const MeasuredProfile& p) {
     check.add(p.depth_m[i], p.ci_mpa[i], p.sd_mpa[i], p.n[i], 0, "depth_m" + at, "ci_mpa" + at, "sd_mpa" + at,
               "n" + at);
   }
+  // What the diagnosis reads from the metadata (a CSV's or JSON's metadata may be hand-written).
+  if (p.metadata.is_object()) {
+    const json& m = p.metadata;
+    if (m.contains("probe_lag1_correlation") &&
+        !(m["probe_lag1_correlation"].is_number() && std::abs(m["probe_lag1_correlation"].get<double>()) <= 1.0))
+      throw ProfileError("must be a correlation, a number in [-1, 1]", 0, "metadata.probe_lag1_correlation");
+    if (m.contains("probe_lag_m") && !(m["probe_lag_m"].is_number() && m["probe_lag_m"].get<double>() > 0.0))
+      throw ProfileError("must be a depth step in m, a number > 0", 0, "metadata.probe_lag_m");
+  }
 }
 
 json profile_to_json(const MeasuredProfile& p) {

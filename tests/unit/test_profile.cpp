@@ -423,6 +423,13 @@ TEST_CASE("profile: JSON and CSV writers round-trip", "[profile]") {
   CHECK(from_csv.metadata == original.metadata);
   // A comment that is not a JSON object is only a comment.
   CHECK(parse_profile("# metadata: not json\ndepth_m,ci_mpa\n0,1\n").metadata["sd_mpa_source"] == "absent");
+  // What the diagnosis reads from the metadata is checked, naming the field.
+  CHECK(profile_error_of([] {
+          parse_profile("# metadata: {\"probe_lag1_correlation\": \"high\"}\ndepth_m,ci_mpa\n0,1\n");
+        }).field() == "metadata.probe_lag1_correlation");
+  CHECK(profile_error_of([] {
+          parse_profile("# metadata: {\"probe_lag1_correlation\": 0.8, \"probe_lag_m\": 0}\ndepth_m,ci_mpa\n0,1\n");
+        }).field() == "metadata.probe_lag_m");
   // A metadata line cannot claim a column the CSV lacks.
   CHECK(parse_profile("# metadata: {\"sd_mpa_source\": \"probes\"}\ndepth_m,ci_mpa\n0,1\n").metadata["sd_mpa_source"] ==
         "absent");
