@@ -35,13 +35,13 @@ ProfileComparison compare_with_profile(const BinnedProfile& sim, const MeasuredP
 }
 
 json penetration_job(const Scenario& s, const std::optional<MeasuredProfile>& data, const RunContext& ctx,
-                     const std::string& sample_cache_dir) {
+                     const std::string& sample_cache_dir, const PushCheckpointing& checkpoints) {
   std::vector<double> depths;
   if (data) {
     depths = usable_depths(*data, s.penetration.depth_m);
     if (depths.empty()) throw ConfigError("data", "the measured profile has no depth within penetration.depth_m");
   }
-  PenetrationOutcome out = run_penetration(s, ctx, depths, sample_cache_dir);
+  PenetrationOutcome out = run_penetration(s, ctx, depths, sample_cache_dir, checkpoints);
   json summary = out.summary;
   std::optional<ProfileComparison> cmp;
   if (data) {
@@ -75,6 +75,7 @@ json penetration_job(const Scenario& s, const std::optional<MeasuredProfile>& da
     }
     json files = {"summary.json", "profile.csv", "profile_binned.csv"};
     if (s.output.vtu) files.insert(files.end(), {"particles.pvd", "penetrometer.pvd", "bonds.vtu", "contact_forces.vtu"});
+    if (!checkpoints.path.empty()) files.push_back("push.ckpt");
     summary["files"] = files;
     write_text_file(ctx.out_dir + "/summary.json", summary.dump(2) + "\n");
   }

@@ -20,7 +20,8 @@ ProfileComparison compare_with_profile(const BinnedProfile& sim, const MeasuredP
 // The measured depths usable for a run to `max_depth_m` (deeper than 0, not deeper than the run).
 std::vector<double> usable_depths(const MeasuredProfile& field, double max_depth_m);
 
+// `checkpoints`: the push's checkpoint file and interval, or its resume (run_penetration).
 json penetration_job(const Scenario& s, const std::optional<MeasuredProfile>& data, const RunContext& ctx,
-                     const std::string& sample_cache_dir = "");
+                     const std::string& sample_cache_dir = "", const PushCheckpointing& checkpoints = {});
 
 }  // namespace conedem

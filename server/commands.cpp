@@ -176,10 +176,12 @@ int cmd_sweep(int argc, char** argv) {
 }
 
 int cmd_penetrate(int argc, char** argv) {
-  Args args(argc, argv, 2, {"config", "out", "data", "data-format", "cache"}, {"quiet", "paper-rate", "fast"});
+  Args args(argc, argv, 2, {"config", "out", "data", "data-format", "cache", "checkpoint-every-m"},
+            {"quiet", "paper-rate", "fast", "resume"});
   if (args.help()) {
     std::printf(
-        "usage: conedem penetrate --config FILE --out DIR [--data PROFILE] [--paper-rate|--fast] [--cache DIR] [--quiet]\n\n"
+        "usage: conedem penetrate --config FILE --out DIR [--data PROFILE] [--paper-rate|--fast] [--cache DIR]\n"
+        "                         [--checkpoint-every-m D] [--resume] [--quiet]\n\n"
         "Prepares (or reuses) the settled sample, installs the layered bonds and pushes the cone\n"
         "(scenario key 'penetration') to the target depth. Writes DIR/profile.csv (raw samples:\n"
         "depth_m, cone_force_n, shaft_force_n, ci_mpa, n_tip_contacts), DIR/profile_binned.csv\n"
@@ -190,15 +192,32 @@ int cmd_penetrate(int argc, char** argv) {
         "  --data-format F   csv|json|eijkelkamp (default: detected)\n"
         "  --paper-rate      the paper's 0.01 m/s (the default) whatever the config says\n"
         "  --fast            0.03 m/s: 3x fewer steps, CI 20-29 %% high (docs/penetration.md, rate study)\n"
-        "  --cache DIR       settled-sample cache (reused when the packing inputs match)\n");
+        "  --cache DIR       settled-sample cache (reused when the packing inputs match)\n"
+        "  --checkpoint-every-m D  write DIR/push.ckpt every D m of depth (world and push state)\n"
+        "  --resume          continue the push checkpointed in DIR/push.ckpt (same command line:\n"
+        "                    the config must equal the stored one); the result is bit for bit the\n"
+        "                    uninterrupted run's\n");
     return 0;
   }
   Scenario s = load_scenario(args.get("config"));
   apply_rate_flags(args, s);
   validate_penetration(s);
   const std::optional<MeasuredProfile> data = load_data_option(args, s);
+  const std::string out = args.require("out");
+  PushCheckpointing checkpoints;
+  checkpoints.resume = args.has("resume");
+  if (args.has("checkpoint-every-m")) {
+    checkpoints.every_m = args.get_double("checkpoint-every-m", 0.0);
+    if (!(checkpoints.every_m > 0.0) || checkpoints.every_m > s.penetration.depth_m)
+      throw UsageError("--checkpoint-every-m must be in (0, penetration.depth_m]");
+  }
+  if (checkpoints.resume || checkpoints.every_m > 0.0) checkpoints.path = out + "/push.ckpt";
+  if (checkpoints.resume && !std::filesystem::exists(checkpoints.path))
+    throw UsageError("--resume: no push checkpoint " + checkpoints.path + " (start with --checkpoint-every-m D)");
+  if (!checkpoints.resume && std::filesystem::exists(out + "/push.ckpt"))
+    throw UsageError("output folder " + out + " holds an interrupted push (push.ckpt): add --resume, or choose another --out");
   return run_printing_summary(
-      args, args.require("out"), [&](const RunContext& ctx) { return penetration_job(s, data, ctx, args.get("cache")); },
+      args, out, [&](const RunContext& ctx) { return penetration_job(s, data, ctx, args.get("cache"), checkpoints); },
       {"config", "binned"});
 }
 

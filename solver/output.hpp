@@ -21,6 +21,9 @@ class PvdIndex {
   PvdIndex() = default;
   explicit PvdIndex(std::string path) : path_(std::move(path)) {}
   void add(const std::string& file, double time_s);
+  // The files listed so far (file name, time), and the same list taken over by a resumed run.
+  const std::vector<std::pair<std::string, double>>& entries() const { return entries_; }
+  void restore(std::vector<std::pair<std::string, double>> entries) { entries_ = std::move(entries); }
 
  private:
   std::string path_;
@@ -39,6 +42,12 @@ class VtuSeries {
   void write_frame(const World& w, const std::vector<ScalarField>& extra = {});
   const std::vector<std::string>& files() const { return files_; }
   std::string pvd_path() const { return dir_ + "/" + prefix_ + ".pvd"; }
+  const PvdIndex& index() const { return index_; }
+  // A resumed run continues the numbering and the index of the frames already written.
+  void restore(std::vector<std::string> files, std::vector<std::pair<std::string, double>> entries) {
+    files_ = std::move(files);
+    index_.restore(std::move(entries));
+  }
 
  private:
   std::string dir_, prefix_;

@@ -5,6 +5,7 @@
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
+#include <cstring>
 #include <fstream>
 
 #include "solver/analysis.hpp"
@@ -55,10 +56,7 @@ void validate_penetration(const Scenario& s) {
     throw ConfigError("penetration.comparison_step_m", "must not exceed penetration.depth_m");
 }
 
-PenetrationRun push_cone(World& w, const Scenario& s, double surface_m, std::atomic<bool>* cancel,
-                         const ProgressFn& progress, int n_frames,
-                         const std::function<void(const World&, double)>& frame, long long max_steps) {
-  const auto t0 = std::chrono::steady_clock::now();
+PushState begin_push(World& w, const Scenario& s, double surface_m) {
   const PenetrationConfig& pc = s.penetration;
   const PenetrometerGeometry g = penetrometer_geometry(pc);
   // The tool's surface, with the soil-metal interface effect when it is on.
@@ -76,41 +74,56 @@ PenetrationRun push_cone(World& w, const Scenario& s, double surface_m, std::ato
   const Vec3 apex(0.0, 0.0, surface_m);
   const double shaft_len = pc.depth_m + 0.05;
   const Vec3 v(0.0, 0.0, -pc.velocity_m_s);
-  const int cone = w.add_wall(make_cone("cone", apex, 2.0 * g.half_angle_rad, g.base_radius_m, g.shaft_radius_m, kToolMaterial));
-  const int shaft = w.add_wall(make_shaft("shaft", apex, g.cone_height_m, g.shaft_radius_m, shaft_len, kToolMaterial));
-  w.walls[cone].velocity = v;
-  w.walls[shaft].velocity = v;
+  PushState st;
+  st.surface_m = surface_m;
+  st.cone_wall = w.add_wall(make_cone("cone", apex, 2.0 * g.half_angle_rad, g.base_radius_m, g.shaft_radius_m, kToolMaterial));
+  st.shaft_wall = w.add_wall(make_shaft("shaft", apex, g.cone_height_m, g.shaft_radius_m, shaft_len, kToolMaterial));
+  w.walls[st.cone_wall].velocity = v;
+  w.walls[st.shaft_wall].velocity = v;
+  st.start_step = w.step_index;
+  st.next_sample_m = pc.sample_every_m;
+  st.next_frame_m = pc.depth_m / std::max(1, s.output.vtu_frames);
+  return st;
+}
+
+PenetrationRun continue_push(World& w, const Scenario& s, PushState& st, std::atomic<bool>* cancel,
+                             const ProgressFn& progress, int n_frames,
+                             const std::function<void(const World&, double)>& frame, long long max_steps,
+                             double checkpoint_every_m, const PushCheckpointFn& checkpoint) {
+  const auto t0 = std::chrono::steady_clock::now();
+  const PenetrationConfig& pc = s.penetration;
+  const PenetrometerGeometry g = penetrometer_geometry(pc);
+  if (st.cone_wall < 0 || st.shaft_wall < 0 || st.cone_wall >= static_cast<int>(w.walls.size()) ||
+      st.shaft_wall >= static_cast<int>(w.walls.size()))
+    throw std::invalid_argument("continue_push: the world has no penetrometer (begin_push first)");
+  const int cone = st.cone_wall, shaft = st.shaft_wall;
   w.cancel = cancel;
   // The lateral boundary: from the push on the side walls hold the lateral stress, their contact
   // areas taken over the sample height at the push's start, their velocity capped at the push's
-  // (solver/lateral_boundary.hpp).
+  // (solver/lateral_boundary.hpp). The servo has no state of its own beyond the walls'.
   const bool lateral = s.effects.lateral_boundary.enabled;
   LateralServo servo;
   if (lateral)
-    servo = make_lateral_servo(w, 1e3 * s.effects.lateral_boundary.lateral_stress_kpa, surface_m, pc.velocity_m_s,
+    servo = make_lateral_servo(w, 1e3 * s.effects.lateral_boundary.lateral_stress_kpa, st.surface_m, pc.velocity_m_s,
                                kSoilMaterial);
 
-  PenetrationRun run;
-  run.surface_m = surface_m;
   const double area = pc.projected_area_m2;
   const double d_mean = 2.0 * s.mean_radius_m();
   const double rate = pc.velocity_m_s / (2.0 * g.base_radius_m);  // shear rate scale v / D_cone
-  const long long start_step = w.step_index;
-  double next_frame = 0.0, next_depth_sample = pc.sample_every_m;
   const double frame_step = pc.depth_m / std::max(1, n_frames);
-  auto depth_now = [&]() { return surface_m - w.walls[cone].origin.z(); };
-  if (frame) frame(w, 0.0);
-  next_frame = frame_step;
-  long long since_sample = 0;
-  while (depth_now() < pc.depth_m && (max_steps <= 0 || w.step_index - start_step < max_steps)) {
+  const bool checkpoints = checkpoint_every_m > 0.0 && checkpoint;
+  if (checkpoints && st.next_checkpoint_m <= 0.0) st.next_checkpoint_m = checkpoint_every_m;
+  const long long call_start = w.step_index;
+  auto depth_now = [&]() { return st.surface_m - w.walls[cone].origin.z(); };
+  while (depth_now() < pc.depth_m && (max_steps <= 0 || w.step_index - call_start < max_steps)) {
     w.step();
     if (lateral) update_lateral_servo(w, servo);
-    ++since_sample;
+    ++st.since_sample;
     const double depth = depth_now();
     const bool by_depth = pc.sample_every_m > 0.0;
-    if ((by_depth && depth >= next_depth_sample) || (!by_depth && since_sample >= pc.sample_every_steps)) {
-      since_sample = 0;
-      next_depth_sample += pc.sample_every_m;
+    if ((by_depth && depth >= st.next_sample_m) || (!by_depth && st.since_sample >= pc.sample_every_steps)) {
+      st.since_sample = 0;
+      st.next_sample_m += pc.sample_every_m;
       PenetrationSample smp;
       smp.time_s = w.time_s;
       smp.depth_m = depth;
@@ -121,24 +134,147 @@ PenetrationRun push_cone(World& w, const Scenario& s, double surface_m, std::ato
       // Inertial number of the flow around the cone: I = (v / D) d sqrt(rho / p), p = cone stress.
       const double p_pa = std::max(smp.cone_force_n / area, 1.0);
       smp.inertial_number = rate * d_mean * std::sqrt(s.particles.density_kg_m3 / p_pa);
-      run.samples.push_back(smp);
+      st.samples.push_back(smp);
       check_cancel(cancel);
       if (progress)
         progress({std::min(1.0, depth / pc.depth_m), "penetrate",
                   "depth " + std::to_string(depth) + " m, CI " + std::to_string(smp.ci_mpa) + " MPa"});
     }
-    if (frame && depth >= next_frame) {
+    if (frame && depth >= st.next_frame_m) {
       frame(w, depth);
-      next_frame += frame_step;
+      st.next_frame_m += frame_step;
     }
-    if (((w.step_index - start_step) & 1023) == 0) check_cancel(cancel);
+    if (checkpoints && depth >= st.next_checkpoint_m && depth < pc.depth_m) {
+      st.next_checkpoint_m += checkpoint_every_m;
+      PushState saved = st;  // the push's wall time so far goes into the file, not into st
+      saved.wall_s_before += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+      checkpoint(w, saved);
+    }
+    if (((w.step_index - call_start) & 1023) == 0) check_cancel(cancel);
   }
   if (lateral) stop_lateral_servo(w, servo);
-  run.steps = w.step_index - start_step;
+  PenetrationRun run;
+  run.surface_m = st.surface_m;
+  run.samples = st.samples;
+  run.steps = w.step_index - st.start_step;
   run.dt_s = w.dt_s;
   run.bonds_end = w.bonds.counts();
+  run.wall_s = st.wall_s_before + std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  return run;
+}
+
+PenetrationRun push_cone(World& w, const Scenario& s, double surface_m, std::atomic<bool>* cancel,
+                         const ProgressFn& progress, int n_frames,
+                         const std::function<void(const World&, double)>& frame, long long max_steps) {
+  const auto t0 = std::chrono::steady_clock::now();
+  PushState st = begin_push(w, s, surface_m);
+  st.next_frame_m = s.penetration.depth_m / std::max(1, n_frames);
+  if (frame) frame(w, 0.0);
+  PenetrationRun run = continue_push(w, s, st, cancel, progress, n_frames, frame, max_steps);
   run.wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   return run;
+}
+
+namespace {
+
+constexpr char kPushMagic[8] = {'C', 'D', 'P', 'U', 'S', 'H', '0', '1'};
+
+json sample_to_json(const PenetrationSample& p) {
+  return json::array({p.time_s, p.depth_m, p.cone_force_n, p.shaft_force_n, p.ci_mpa, p.n_tip_contacts,
+                      p.inertial_number});
+}
+
+}  // namespace
+
+json push_state_to_json(const PushState& st) {
+  json samples = json::array();
+  for (const auto& p : st.samples) samples.push_back(sample_to_json(p));
+  return json{{"surface_m", st.surface_m},
+              {"cone_wall", st.cone_wall},
+              {"shaft_wall", st.shaft_wall},
+              {"start_step", st.start_step},
+              {"next_frame_m", st.next_frame_m},
+              {"next_sample_m", st.next_sample_m},
+              {"next_checkpoint_m", st.next_checkpoint_m},
+              {"since_sample", st.since_sample},
+              {"wall_s_before", st.wall_s_before},
+              {"segments", st.segments},
+              {"samples_columns", {"time_s", "depth_m", "cone_force_n", "shaft_force_n", "ci_mpa", "n_tip_contacts",
+                                   "inertial_number"}},
+              {"samples", samples}};
+}
+
+PushState push_state_from_json(const json& j) {
+  auto num = [&](const char* key) {
+    if (!j.contains(key) || !j[key].is_number()) throw ConfigError(std::string("push_state.") + key, "missing or not a number");
+    return j[key];
+  };
+  PushState st;
+  st.surface_m = num("surface_m").get<double>();
+  st.cone_wall = num("cone_wall").get<int>();
+  st.shaft_wall = num("shaft_wall").get<int>();
+  st.start_step = num("start_step").get<long long>();
+  st.next_frame_m = num("next_frame_m").get<double>();
+  st.next_sample_m = num("next_sample_m").get<double>();
+  st.next_checkpoint_m = num("next_checkpoint_m").get<double>();
+  st.since_sample = num("since_sample").get<long long>();
+  st.wall_s_before = num("wall_s_before").get<double>();
+  st.segments = num("segments").get<int>();
+  if (!j.contains("samples") || !j["samples"].is_array()) throw ConfigError("push_state.samples", "missing or not a list");
+  for (const json& r : j["samples"]) {
+    if (!r.is_array() || r.size() != 7) throw ConfigError("push_state.samples", "each sample is a list of 7 numbers");
+    for (const json& v : r)
+      if (!v.is_number()) throw ConfigError("push_state.samples", "each sample is a list of 7 numbers");
+    PenetrationSample p;
+    p.time_s = r[0].get<double>();
+    p.depth_m = r[1].get<double>();
+    p.cone_force_n = r[2].get<double>();
+    p.shaft_force_n = r[3].get<double>();
+    p.ci_mpa = r[4].get<double>();
+    p.n_tip_contacts = r[5].get<int>();
+    p.inertial_number = r[6].get<double>();
+    st.samples.push_back(p);
+  }
+  return st;
+}
+
+void write_push_checkpoint(const std::string& path, const json& doc, const World& w) {
+  const std::string tmp = path + ".tmp";
+  {
+    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
+    if (!out) throw std::runtime_error("cannot write " + tmp);
+    const std::string text = doc.dump();
+    const uint64_t size = text.size();
+    out.write(kPushMagic, sizeof kPushMagic);
+    out.write(reinterpret_cast<const char*>(&size), sizeof size);
+    out.write(text.data(), static_cast<std::streamsize>(text.size()));
+    w.save(out);
+    out.flush();
+    if (!out) throw std::runtime_error("write failed: " + tmp);
+  }
+  std::filesystem::rename(tmp, path);
+}
+
+json read_push_checkpoint(const std::string& path, World& w) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) throw std::runtime_error("cannot read the push checkpoint " + path);
+  char magic[8];
+  uint64_t size = 0;
+  in.read(magic, sizeof magic);
+  in.read(reinterpret_cast<char*>(&size), sizeof size);
+  if (!in || std::memcmp(magic, kPushMagic, sizeof magic) != 0 || size > (uint64_t{1} << 32))
+    throw std::runtime_error(path + " is not a push checkpoint");
+  std::string text(size, '\0');
+  in.read(text.data(), static_cast<std::streamsize>(size));
+  if (!in) throw std::runtime_error(path + ": truncated push checkpoint");
+  json doc = json::parse(text, nullptr, false);
+  if (doc.is_discarded() || !doc.is_object()) throw std::runtime_error(path + ": corrupt push checkpoint header");
+  try {
+    w.load(in);
+  } catch (const std::exception& e) {
+    throw std::runtime_error(path + ": " + e.what());
+  }
+  return doc;
 }
 
 std::vector<double> comparison_depths(double step_m, double max_depth_m) {
@@ -229,20 +365,84 @@ World load_or_prepare_sample(const Scenario& s, const std::string& cache_dir, Sa
   return w;
 }
 
+namespace {
+
+// The first key path at which two JSON documents differ ("" when equal), for the resume check.
+std::string first_difference(const json& a, const json& b, const std::string& path) {
+  if (a.is_object() && b.is_object()) {
+    for (auto it = a.begin(); it != a.end(); ++it) {
+      const std::string sub = path.empty() ? it.key() : path + "." + it.key();
+      if (!b.contains(it.key())) return sub;
+      const std::string d = first_difference(it.value(), b[it.key()], sub);
+      if (!d.empty()) return d;
+    }
+    for (auto it = b.begin(); it != b.end(); ++it)
+      if (!a.contains(it.key())) return path.empty() ? it.key() : path + "." + it.key();
+    return "";
+  }
+  return a == b ? "" : (path.empty() ? std::string("(document)") : path);
+}
+
+json frames_to_json(const std::vector<std::pair<std::string, double>>& entries) {
+  json out = json::array();
+  for (const auto& [file, t] : entries) out.push_back(json::array({file, t}));
+  return out;
+}
+
+std::vector<std::pair<std::string, double>> frames_from_json(const json& j, const char* field) {
+  std::vector<std::pair<std::string, double>> out;
+  if (!j.is_array()) throw ConfigError(field, "missing or not a list");
+  for (const json& e : j) {
+    if (!e.is_array() || e.size() != 2 || !e[0].is_string() || !e[1].is_number())
+      throw ConfigError(field, "each frame is [file, time_s]");
+    out.emplace_back(e[0].get<std::string>(), e[1].get<double>());
+  }
+  return out;
+}
+
+}  // namespace
+
 PenetrationOutcome run_penetration(const Scenario& s, const RunContext& ctx, const std::vector<double>& binned_depths,
-                                   const std::string& sample_cache_dir) {
+                                   const std::string& sample_cache_dir, const PushCheckpointing& checkpoints) {
   validate_penetration(s);
   const auto t0 = std::chrono::steady_clock::now();
   const bool files = !ctx.out_dir.empty();
   if (files) ensure_directory(ctx.out_dir);
+  if (checkpoints.resume && checkpoints.path.empty())
+    throw std::invalid_argument("run_penetration: resume needs a checkpoint path");
+  if (!checkpoints.path.empty() && !checkpoints.resume && !(checkpoints.every_m > 0.0))
+    throw ConfigError("checkpoint_every_m", "must be > 0");
   SampleInfo info;
   bool cached = false;
-  auto prep_progress = [&](const Progress& p) {
-    if (ctx.progress) ctx.progress({0.0, "prepare", p.message});
-  };
-  World w = load_or_prepare_sample(s, sample_cache_dir, info, prep_progress, ctx.cancel, &cached);
-  const double surface = surface_height(w);
-  const size_t n_bonds = install_layered_bonds(w, s, std::min(surface, s.container.height_m));
+  World w;
+  PushState st;
+  size_t n_bonds = 0;
+  double checkpoint_every_m = checkpoints.every_m;
+  json resumed;  // the checkpoint's document, on resume
+  if (checkpoints.resume) {
+    resumed = read_push_checkpoint(checkpoints.path, w);
+    const std::string diff = first_difference(resumed.value("config", json()), scenario_to_json(s), "");
+    if (!diff.empty())
+      throw ConfigError(diff, "differs from the config the checkpoint " + checkpoints.path +
+                                  " was written with: a push resumes only with the same config");
+    st = push_state_from_json(resumed.value("state", json()));
+    if (st.cone_wall >= static_cast<int>(w.walls.size()) || st.shaft_wall >= static_cast<int>(w.walls.size()))
+      throw ConfigError("push_state.cone_wall", "the checkpoint's world has no such wall");
+    ++st.segments;
+    const json& sample = resumed.value("sample", json::object());
+    info.n_particles = sample.value("n_particles", w.p.size());
+    info.porosity = sample.value("porosity", 0.0);
+    cached = sample.value("from_cache", false);
+    n_bonds = sample.value("n_bonds", w.bonds.size());
+    if (!(checkpoint_every_m > 0.0)) checkpoint_every_m = resumed.value("checkpoint_every_m", 0.0);
+  } else {
+    auto prep_progress = [&](const Progress& p) {
+      if (ctx.progress) ctx.progress({0.0, "prepare", p.message});
+    };
+    w = load_or_prepare_sample(s, sample_cache_dir, info, prep_progress, ctx.cancel, &cached);
+    st.surface_m = surface_height(w);
+    n_bonds = install_layered_bonds(w, s, std::min(st.surface_m, s.container.height_m));
+  }
 
   VtuSeries vtu;
   PvdIndex tool_pvd;
@@ -251,6 +451,15 @@ PenetrationOutcome run_penetration(const Scenario& s, const RunContext& ctx, con
   if (files && s.output.vtu) {
     vtu = VtuSeries(ctx.out_dir, "particles");
     tool_pvd = PvdIndex(ctx.out_dir + "/penetrometer.pvd");
+    if (checkpoints.resume) {
+      std::vector<std::string> names;
+      auto particle_frames = frames_from_json(resumed.value("particle_frames", json()), "push_state.particle_frames");
+      for (const auto& e : particle_frames) names.push_back(e.first);
+      vtu.restore(names, std::move(particle_frames));
+      auto tool_frames = frames_from_json(resumed.value("penetrometer_frames", json()), "push_state.penetrometer_frames");
+      frame_no = static_cast<int>(tool_frames.size());
+      tool_pvd.restore(std::move(tool_frames));
+    }
   }
   auto frame = [&](const World& world, double depth) {
     if (!vtu.enabled()) return;
@@ -258,13 +467,33 @@ PenetrationOutcome run_penetration(const Scenario& s, const RunContext& ctx, con
     char name[64];
     std::snprintf(name, sizeof name, "penetrometer_%05d.vtu", frame_no++);
     const double shaft_top = g.cone_height_m + s.penetration.depth_m + 0.05;
-    write_revolution_vtu(ctx.out_dir + "/" + name, Vec3(0, 0, surface - depth),
+    write_revolution_vtu(ctx.out_dir + "/" + name, Vec3(0, 0, st.surface_m - depth),
                          {{0.0, 0.0}, {g.base_radius_m, g.cone_height_m}, {g.shaft_radius_m, g.cone_height_m},
                           {g.shaft_radius_m, shaft_top}});
     tool_pvd.add(name, world.time_s);
   };
+  if (!checkpoints.resume) {
+    st = begin_push(w, s, st.surface_m);
+    frame(w, 0.0);
+  }
+  const json config_json = scenario_to_json(s);
+  auto write_checkpoint = [&](const World& world, const PushState& state) {
+    json doc{{"config", config_json},
+             {"state", push_state_to_json(state)},
+             {"checkpoint_every_m", checkpoint_every_m},
+             {"sample", {{"n_particles", info.n_particles}, {"porosity", info.porosity}, {"from_cache", cached},
+                         {"n_bonds", n_bonds}}},
+             {"particle_frames", frames_to_json(vtu.index().entries())},
+             {"penetrometer_frames", frames_to_json(tool_pvd.entries())}};
+    write_push_checkpoint(checkpoints.path, doc, world);
+    if (ctx.progress)
+      ctx.progress({std::min(1.0, (state.surface_m - world.walls[state.cone_wall].origin.z()) / s.penetration.depth_m),
+                    "penetrate", "checkpoint " + checkpoints.path + " at step " + std::to_string(world.step_index)});
+  };
   PenetrationOutcome out;
-  out.run = push_cone(w, s, surface, ctx.cancel, ctx.progress, s.output.vtu_frames, frame);
+  out.run = continue_push(w, s, st, ctx.cancel, ctx.progress, s.output.vtu_frames, frame, 0,
+                          checkpoints.path.empty() ? 0.0 : checkpoint_every_m,
+                          checkpoints.path.empty() ? PushCheckpointFn() : PushCheckpointFn(write_checkpoint));
   const std::vector<double> depths =
       binned_depths.empty() ? comparison_depths(s.penetration.comparison_step_m, s.penetration.depth_m) : binned_depths;
   out.binned = bin_profile(out.run.samples, depths, s.penetration.comparison_step_m, s.penetration.trend_degree);
@@ -311,7 +540,8 @@ PenetrationOutcome run_penetration(const Scenario& s, const RunContext& ctx, con
                      {"effects", s.effects.enabled()},
                      {"steps", out.run.steps},
                      {"dt_s", out.run.dt_s},
-                     {"penetration_wall_s", out.run.wall_s}};
+                     {"penetration_wall_s", out.run.wall_s},
+                     {"push_segments", st.segments}};
   if (files) {
     CsvWriter csv(ctx.out_dir + "/profile.csv",
                   {"depth_m", "cone_force_n", "shaft_force_n", "ci_mpa", "n_tip_contacts", "time_s", "inertial_number"});

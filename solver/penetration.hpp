@@ -33,13 +33,52 @@ struct PenetrationRun {
   BondCounts bonds_end;
 };
 
-// Adds the penetrometer to a prepared, bonded world and pushes it to the target depth.
-// `frame(world, depth)` is called at `n_frames` evenly spaced depths (VTU output).
-// `max_steps` > 0 stops the push after that many steps even above the target depth (the
-// throughput benchmark times a part of the push).
+// A push between two steps: with the world, everything needed to continue it bit for bit (the
+// sampling, frame and checkpoint schedules, the samples so far).
+struct PushState {
+  double surface_m = 0.0;
+  int cone_wall = -1, shaft_wall = -1;
+  long long start_step = 0;  // the world's step index when the push began
+  double next_frame_m = 0.0, next_sample_m = 0.0, next_checkpoint_m = 0.0;
+  long long since_sample = 0;
+  std::vector<PenetrationSample> samples;
+  double wall_s_before = 0.0;  // wall time of the push's earlier segments (before a resume)
+  int segments = 1;            // 1 + the number of resumes
+};
+json push_state_to_json(const PushState& st);
+PushState push_state_from_json(const json& j);  // throws ConfigError naming the field
+
+// Checkpoints of a push: every `every_m` of depth the world and the push's state go to one file
+// (written under a temporary name, then renamed: a crash leaves the previous checkpoint whole).
+struct PushCheckpointing {
+  std::string path;     // empty: no checkpoints
+  double every_m = 0.0;  // > 0 with a path; on resume 0 keeps the interval stored in the file
+  bool resume = false;   // continue the push stored at `path` instead of starting one
+};
+using PushCheckpointFn = std::function<void(const World&, const PushState&)>;
+
+// Adds the penetrometer to a prepared, bonded world (tool material, cone and shaft at the
+// surface) and returns the state of a push that has not moved yet.
+PushState begin_push(World& w, const Scenario& s, double surface_m);
+
+// Pushes from `st` to the target depth. `frame(world, depth)` is called at `n_frames` evenly
+// spaced depths (VTU output), `checkpoint(world, st)` every `checkpoint_every_m` of depth (> 0).
+// `max_steps` > 0 stops the push after that many steps of this call even above the target depth
+// (the throughput benchmark times a part of the push).
+PenetrationRun continue_push(World& w, const Scenario& s, PushState& st, std::atomic<bool>* cancel,
+                             const ProgressFn& progress, int n_frames,
+                             const std::function<void(const World&, double)>& frame, long long max_steps = 0,
+                             double checkpoint_every_m = 0.0, const PushCheckpointFn& checkpoint = {});
+
+// begin_push, a frame at depth 0, continue_push.
 PenetrationRun push_cone(World& w, const Scenario& s, double surface_m, std::atomic<bool>* cancel,
                          const ProgressFn& progress, int n_frames,
                          const std::function<void(const World&, double)>& frame, long long max_steps = 0);
+
+// One file: a header, the JSON document (the push's state and what the run needs around it) and
+// the world's checkpoint. read_push_checkpoint throws std::runtime_error naming the file.
+void write_push_checkpoint(const std::string& path, const json& doc, const World& w);
+json read_push_checkpoint(const std::string& path, World& w);
 
 // Binned CI on comparison depths (mean of the raw samples within +-half a step) and the OLS
 // trend evaluated there.
@@ -60,8 +99,10 @@ struct PenetrationOutcome {
   BinnedProfile binned;
   PenetrationRun run;
 };
+// With `checkpoints.path` set the push is checkpointed (and, with `resume`, continued from the
+// file: its stored config must equal `s`, else ConfigError naming the first field that differs).
 PenetrationOutcome run_penetration(const Scenario& s, const RunContext& ctx, const std::vector<double>& binned_depths,
-                                   const std::string& sample_cache_dir = "");
+                                   const std::string& sample_cache_dir = "", const PushCheckpointing& checkpoints = {});
 
 // Settled samples keyed by the inputs that shape them (not bonds, not the test): a calibration
 // that changes bond parameters reuses one packing.

@@ -93,6 +93,24 @@ TEST_CASE("conedem settle rejects a bad config with the key, exit code 2, nothin
   CHECK(run_cli("frobnicate", dir + "/log4.txt") == 2);
 }
 
+TEST_CASE("conedem penetrate refuses bad checkpoint options with the flag, exit code 2, nothing overwritten", "[cli][checkpoint]") {
+  const std::string dir = temp_dir("pushckpt");
+  const std::string out = dir + "/out";
+  CHECK(run_cli("penetrate --out " + out + " --checkpoint-every-m 0", dir + "/log1.txt") == 2);
+  CHECK(read_text_file(dir + "/log1.txt").find("--checkpoint-every-m") != std::string::npos);
+  CHECK(run_cli("penetrate --out " + out + " --checkpoint-every-m 5", dir + "/log2.txt") == 2);  // deeper than the push
+  CHECK(read_text_file(dir + "/log2.txt").find("--checkpoint-every-m") != std::string::npos);
+  CHECK(run_cli("penetrate --out " + out + " --resume", dir + "/log3.txt") == 2);
+  CHECK(read_text_file(dir + "/log3.txt").find("--resume") != std::string::npos);
+  CHECK_FALSE(fs::exists(out));
+  // A folder holding an interrupted push is not started over.
+  fs::create_directories(out);
+  write_text_file(out + "/push.ckpt", "kept");
+  CHECK(run_cli("penetrate --out " + out + " --checkpoint-every-m 0.01", dir + "/log4.txt") == 2);
+  CHECK(read_text_file(dir + "/log4.txt").find("--resume") != std::string::npos);
+  CHECK(read_text_file(out + "/push.ckpt") == "kept");
+}
+
 TEST_CASE("every subcommand answers --help", "[cli]") {
   const std::string dir = temp_dir("help");
   for (const char* c : {"defaults", "settle", "bench"}) {

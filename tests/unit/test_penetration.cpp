@@ -187,3 +187,80 @@ TEST_CASE("sweep rejects a model that cannot hold the penetration, naming the sw
   s.sweep.area_ratios = {2.0};
   CHECK_THROWS_WITH(sweep_models(s), Catch::Contains("sweep.area_ratios[0]"));
 }
+
+TEST_CASE("a push interrupted after a checkpoint and resumed repeats the straight push bit for bit",
+          "[penetration][checkpoint]") {
+  namespace fs = std::filesystem;
+  Scenario s;
+  s.seed = 4;
+  s.threads = 2;  // the partitions' bounds travel with the checkpoint
+  s.container.side_m = 0.05;
+  s.container.height_m = 0.05;
+  s.particles.radius_min_m = 0.0025;
+  s.particles.radius_max_m = 0.0035;
+  s.settle.ratio_target = 1e-2;
+  s.penetration.depth_m = 0.02;
+  s.penetration.velocity_m_s = 0.3;
+  s.penetration.comparison_step_m = 0.005;
+  s.output.vtu = true;
+  s.output.vtu_frames = 4;
+  const std::string dir = (fs::temp_directory_path() / ("conedem_push_ckpt_" + std::to_string(::getpid()))).string();
+  fs::remove_all(dir);
+  const std::string cache = dir + "/cache";
+
+  RunContext straight_ctx;
+  straight_ctx.out_dir = dir + "/straight";
+  const PenetrationOutcome straight = run_penetration(s, straight_ctx, {}, cache);
+  REQUIRE(straight.run.samples.size() > 20);
+
+  // The same push, checkpointed every 4 mm and cancelled once the second checkpoint is written.
+  std::atomic<bool> cancel{false};
+  int written = 0;
+  RunContext ctx;
+  ctx.out_dir = dir + "/split";
+  ctx.cancel = &cancel;
+  ctx.progress = [&](const Progress& p) {
+    if (p.message.rfind("checkpoint", 0) == 0 && ++written == 2) cancel = true;
+  };
+  PushCheckpointing ck{dir + "/split/push.ckpt", 0.004, false};
+  CHECK_THROWS_AS(run_penetration(s, ctx, {}, cache, ck), Cancelled);
+  REQUIRE(written == 2);
+  World stored;
+  const json doc = read_push_checkpoint(ck.path, stored);
+  const PushState at = push_state_from_json(doc["state"]);
+  CHECK(at.samples.size() < straight.run.samples.size());
+  CHECK(stored.walls[at.cone_wall].name == "cone");
+
+  // A different config is refused naming the field; the checkpoint stays as it was.
+  const auto size_before = fs::file_size(ck.path);
+  Scenario other = s;
+  other.penetration.velocity_m_s = 0.2;
+  ck.resume = true;
+  ctx.cancel = nullptr;
+  ctx.progress = {};
+  CHECK_THROWS_WITH(run_penetration(other, ctx, {}, cache, ck), Catch::StartsWith("penetration.velocity_m_s"));
+  CHECK(fs::file_size(ck.path) == size_before);
+
+  const PenetrationOutcome resumed = run_penetration(s, ctx, {}, cache, ck);
+  REQUIRE(resumed.run.samples.size() == straight.run.samples.size());
+  for (size_t k = 0; k < straight.run.samples.size(); ++k) {
+    CHECK(resumed.run.samples[k].depth_m == straight.run.samples[k].depth_m);
+    CHECK(resumed.run.samples[k].cone_force_n == straight.run.samples[k].cone_force_n);
+    CHECK(resumed.run.samples[k].shaft_force_n == straight.run.samples[k].shaft_force_n);
+    CHECK(resumed.run.samples[k].n_tip_contacts == straight.run.samples[k].n_tip_contacts);
+  }
+  CHECK(resumed.run.steps == straight.run.steps);
+  CHECK(resumed.run.bonds_end.intact == straight.run.bonds_end.intact);
+  CHECK(resumed.summary["push_segments"] == 2);
+  CHECK(resumed.summary["n_particles"] == straight.summary["n_particles"]);
+  CHECK(resumed.summary["n_bonds"] == straight.summary["n_bonds"]);
+  // The files: the same raw profile and the same frames, the ParaView index continued.
+  for (const char* f : {"profile.csv", "particles.pvd", "penetrometer.pvd", "particles_00004.vtu", "bonds.vtu"})
+    CHECK(read_text_file(dir + "/straight/" + f) == read_text_file(dir + "/split/" + f));
+
+  // Not a checkpoint: a clear error naming the file.
+  write_text_file(dir + "/bad.ckpt", "not a checkpoint");
+  ck.path = dir + "/bad.ckpt";
+  CHECK_THROWS_WITH(run_penetration(s, ctx, {}, cache, ck), Catch::Contains("bad.ckpt"));
+  fs::remove_all(dir);
+}
