@@ -319,11 +319,15 @@ void World::bond_block(int t, int32_t i0, int32_t i1) {
       *this, b, q0, q1, [&](size_t q) { return bond_by_i_[q]; },
       [&](int q) {
         // i is owned by this partition (the block's particle); j may lie beyond it.
+        // Scalars, not Vec3 temporaries (see ForceSink::add).
         const int32_t i = b.pi[q], j = b.pj[q];
-        const Vec3 f(b.out[0][q], b.out[1][q], b.out[2][q]);
-        force[i] -= f;
-        torque[i] += Vec3(b.out[3][q], b.out[4][q], b.out[5][q]);
-        sink.add(j, f, Vec3(b.out[6][q], b.out[7][q], b.out[8][q]));
+        const double fx = b.out[0][q], fy = b.out[1][q], fz = b.out[2][q];
+        double* const fi = force[i].data();
+        double* const ti = torque[i].data();
+        const double f0 = fi[0], f1 = fi[1], f2 = fi[2], t0 = ti[0], t1 = ti[1], t2 = ti[2];
+        fi[0] = f0 - fx, fi[1] = f1 - fy, fi[2] = f2 - fz;
+        ti[0] = t0 + b.out[3][q], ti[1] = t1 + b.out[4][q], ti[2] = t2 + b.out[5][q];
+        sink.add(j, fx, fy, fz, b.out[6][q], b.out[7][q], b.out[8][q]);
       });
 }
 

@@ -447,21 +447,26 @@ void World::sweep_partition(int t) {
       pair_law<kNormalDash, kShearDash>(pb, nq, dt);
       // The pairs of one particle i are consecutive: its force and torque stay in registers for
       // the run, with the same additions in the same order (bit for bit one pair at a time).
+      // Scalars throughout, not Vec3 temporaries (see ForceSink::add: no stack round trips).
       int32_t run_i = bi[0];
-      Vec3 force_i = force[run_i], torque_i = torque[run_i];
+      double fix = force[run_i].x(), fiy = force[run_i].y(), fiz = force[run_i].z();
+      double tix = torque[run_i].x(), tiy = torque[run_i].y(), tiz = torque[run_i].z();
       for (int q = 0; q < nq; ++q) {
         const int32_t k = bk[q], i = bi[q], j = cj[k];
         if (i != run_i) {
-          force[run_i] = force_i;
-          torque[run_i] = torque_i;
+          double* const f = force[run_i].data();
+          double* const tq = torque[run_i].data();
+          f[0] = fix, f[1] = fiy, f[2] = fiz;
+          tq[0] = tix, tq[1] = tiy, tq[2] = tiz;
           run_i = i;
-          force_i = force[i];
-          torque_i = torque[i];
+          fix = force[i].x(), fiy = force[i].y(), fiz = force[i].z();
+          tix = torque[i].x(), tiy = torque[i].y(), tiz = torque[i].z();
         }
-        shear[k] = Vec3(pb.sx[q], pb.sy[q], pb.sz[q]);
-        const Vec3 f(pb.fx[q], pb.fy[q], pb.fz[q]);
-        Vec3 ti(pb.tix[q], pb.tiy[q], pb.tiz[q]), tj(pb.tjx[q], pb.tjy[q], pb.tjz[q]);
-        Vec3 fj = f;
+        double* const sh = shear[k].data();
+        sh[0] = pb.sx[q], sh[1] = pb.sy[q], sh[2] = pb.sz[q];
+        double fx = pb.fx[q], fy = pb.fy[q], fz = pb.fz[q];
+        double ax = pb.tix[q], ay = pb.tiy[q], az = pb.tiz[q];  // torque on i, subtracted
+        double bx = pb.tjx[q], by = pb.tjy[q], bz = pb.tjz[q];  // torque on j
         if constexpr (kExtras) {
           const PairProps& pp = pair_props_[material[i] * n_materials_ + material[j]];
           const Vec3 n(pb.dx[q], pb.dy[q], pb.dz[q]);
@@ -477,19 +482,24 @@ void World::sweep_partition(int t) {
               const double inv_i = p.inv_inertia[i] + p.inv_inertia[j];
               const double cap = inv_i > 0.0 ? wn / (inv_i * dt) : 0.0;
               const Vec3 mr = (std::min(pp.mu_roll * r_eff * std::abs(pb.fn[q]), cap) / wn) * w;
-              ti += mr;  // torque[i] -= ti: -mr on i
-              tj += mr;  // +mr on j
+              ax += mr.x(), ay += mr.y(), az += mr.z();  // torque[i] -= ti: -mr on i
+              bx += mr.x(), by += mr.y(), bz += mr.z();  // +mr on j
             }
           }
           // Suction part: a pull s pi R*^2 between the touching pair (on j towards i).
-          if (pp.suction_pa > 0.0) fj -= (pp.suction_pa * M_PI * r_eff * r_eff) * n;
+          if (pp.suction_pa > 0.0) {
+            const double pull = pp.suction_pa * M_PI * r_eff * r_eff;
+            fx -= pull * n.x(), fy -= pull * n.y(), fz -= pull * n.z();
+          }
         }
-        force_i -= fj;
-        torque_i -= ti;
-        sink.add(j, fj, tj);
+        fix -= fx, fiy -= fy, fiz -= fz;
+        tix -= ax, tiy -= ay, tiz -= az;
+        sink.add(j, fx, fy, fz, bx, by, bz);
       }
-      force[run_i] = force_i;
-      torque[run_i] = torque_i;
+      double* const f = force[run_i].data();
+      double* const tq = torque[run_i].data();
+      f[0] = fix, f[1] = fiy, f[2] = fiz;
+      tq[0] = tix, tq[1] = tiy, tq[2] = tiz;
     };
     // Which candidate pairs touch: branch-free compaction straight into the batch, whose centre
     // offsets the test has just computed; a separated pair loses its history.
