@@ -100,14 +100,21 @@ JobRunnerSpec penetration_runner() {
   };
   spec.run = [](const JobInput& in) {
     const Scenario s = scenario_from_json(in.config);
-    nlohmann::json summary =
-        penetration_job(s, dataset_of(in), RunContext{in.work_dir, in.progress, in.cancel}, in.sample_cache_dir);
+    // Checkpoints every 5 % of the depth: a push stopped by a shutdown continues from the last
+    // one when the run is re-queued, bit for bit the uninterrupted push.
+    PushCheckpointing checkpoints;
+    checkpoints.path = in.work_dir + "/push.ckpt";
+    checkpoints.every_m = 0.05 * s.penetration.depth_m;
+    checkpoints.resume = push_checkpoint_matches(checkpoints.path, s);
+    nlohmann::json summary = penetration_job(s, dataset_of(in), RunContext{in.work_dir, in.progress, in.cancel},
+                                             in.sample_cache_dir, checkpoints);
     summary.erase("config");
     summary["profile"] = penetration_profile(summary, in.work_dir);
     return summary;
   };
   spec.uses_dataset = true;
   spec.curve_files = {"profile.csv"};
+  spec.resume_file = "push.ckpt";
   return spec;
 }
 

@@ -57,6 +57,9 @@ struct JobRunnerSpec {
   std::function<double(const nlohmann::json& config)> estimate_particles;
   // CSV files of the work dir that GET /api/jobs/{id}/curves returns as columns.
   std::vector<std::string> curve_files;
+  // A run re-queued after an interruption whose work dir holds this file keeps the folder and
+  // continues from the file (a penetration's push checkpoint); otherwise it starts over.
+  std::string resume_file;
   // Whether the type records calibration iterations (GET /api/jobs/{id}/iterations).
   bool records_iterations = false;
 };

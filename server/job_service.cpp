@@ -415,9 +415,12 @@ void JobService::execute(const RunRecord& run, ActiveJob& job) {
       if (!dataset) throw std::runtime_error("dataset " + std::to_string(*run.dataset_id) + " no longer exists");
       input.dataset = profile_from_json(dataset->profile);
     }
-    // A re-queued run starts over in a clean folder.
+    // A re-queued run starts over in a clean folder, unless its type continues from a file it
+    // left there (the runner checks that the file belongs to this run's config).
     input.work_dir = work_dir_of(id);
-    fs::remove_all(input.work_dir);
+    std::error_code ignored;
+    if (spec->resume_file.empty() || !fs::exists(fs::path(input.work_dir) / spec->resume_file, ignored))
+      fs::remove_all(input.work_dir);
     fs::create_directories(input.work_dir);
     input.cancel = &job.cancel;
     input.store = &store_;

@@ -255,9 +255,9 @@ void write_push_checkpoint(const std::string& path, const json& doc, const World
   std::filesystem::rename(tmp, path);
 }
 
-json read_push_checkpoint(const std::string& path, World& w) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw std::runtime_error("cannot read the push checkpoint " + path);
+namespace {
+
+json read_header(std::istream& in, const std::string& path) {
   char magic[8];
   uint64_t size = 0;
   in.read(magic, sizeof magic);
@@ -269,6 +269,31 @@ json read_push_checkpoint(const std::string& path, World& w) {
   if (!in) throw std::runtime_error(path + ": truncated push checkpoint");
   json doc = json::parse(text, nullptr, false);
   if (doc.is_discarded() || !doc.is_object()) throw std::runtime_error(path + ": corrupt push checkpoint header");
+  return doc;
+}
+
+}  // namespace
+
+json read_push_checkpoint_header(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) throw std::runtime_error("cannot read the push checkpoint " + path);
+  return read_header(in, path);
+}
+
+bool push_checkpoint_matches(const std::string& path, const Scenario& s) {
+  std::error_code ec;
+  if (!std::filesystem::exists(path, ec)) return false;
+  try {
+    return read_push_checkpoint_header(path).value("config", json()) == scenario_to_json(s);
+  } catch (const std::exception&) {
+    return false;
+  }
+}
+
+json read_push_checkpoint(const std::string& path, World& w) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) throw std::runtime_error("cannot read the push checkpoint " + path);
+  json doc = read_header(in, path);
   try {
     w.load(in);
   } catch (const std::exception& e) {

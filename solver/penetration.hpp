@@ -79,6 +79,10 @@ PenetrationRun push_cone(World& w, const Scenario& s, double surface_m, std::ato
 // the world's checkpoint. read_push_checkpoint throws std::runtime_error naming the file.
 void write_push_checkpoint(const std::string& path, const json& doc, const World& w);
 json read_push_checkpoint(const std::string& path, World& w);
+// The JSON document alone (throws like read_push_checkpoint), and whether `path` is a readable
+// push checkpoint written with config `s` (false when absent, unreadable or of another config).
+json read_push_checkpoint_header(const std::string& path);
+bool push_checkpoint_matches(const std::string& path, const Scenario& s);
 
 // Binned CI on comparison depths (mean of the raw samples within +-half a step) and the OLS
 // trend evaluated there.

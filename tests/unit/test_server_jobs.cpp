@@ -8,6 +8,7 @@
 #include <set>
 
 #include "optimizer/metrics.hpp"
+#include "solver/penetration.hpp"
 #include "solver/scenario.hpp"
 #include "test_server_util.hpp"
 
@@ -159,6 +160,58 @@ TEST_CASE("solver job types reject bad configs before queueing, naming the field
   CHECK(bad_param["field"].get<std::string>().rfind("config.calibration.parameters[0]", 0) == 0);
   // Nothing was queued by any of them.
   CHECK(body_of(c.Get("/api/jobs"))["total"] == 0);
+}
+
+TEST_CASE("a penetration job stopped by a shutdown continues from its push checkpoint, bit for bit", "[server][jobs][checkpoint]") {
+  TempDir dir("pushresume");
+  const ServiceOptions options = test_options(dir);
+  json config = tiny_penetration_config();
+  config["container"]["height_m"] = 0.06;
+  config["penetration"]["depth_m"] = 0.03;
+  // The straight push, for comparison (same packing: the service's sample cache is its own).
+  long long straight_id = 0;
+  std::string straight_csv;
+  {
+    RunningService svc(options);
+    auto c = svc.client();
+    straight_id = post_job(c, {{"type", "penetration"}, {"config", config}});
+    const json done = wait_for_status(c, straight_id, {"succeeded", "failed"}, 300s);
+    REQUIRE(done["status"] == "succeeded");
+    CHECK(done["result"]["push_segments"] == 1);
+    straight_csv = c.Get(("/api/jobs/" + std::to_string(straight_id) + "/artifacts/profile.csv").c_str())->body;
+  }
+  REQUIRE(straight_csv.size() > 100);
+  long long id = 0;
+  {
+    RunningService svc(options);
+    auto c = svc.client();
+    id = post_job(c, {{"type", "penetration"}, {"config", config}});
+    const std::string file = options.jobs.data_dir + "/" + std::to_string(id) + "/push.ckpt";
+    // Stopped once the push is past its third checkpoint (5 % of the depth each).
+    REQUIRE(wait_until(
+        [&] {
+          try {
+            return push_state_from_json(read_push_checkpoint_header(file)["state"]).next_checkpoint_m > 0.0035;
+          } catch (const std::exception&) {
+            return false;
+          }
+        },
+        300s, 20ms));
+    svc.stop();
+    const auto run = svc.app().store().get_run(id);
+    REQUIRE(run);
+    if (run->status == RunStatus::succeeded) WARN("the push finished before the stop; nothing to resume");
+    REQUIRE(run->status == RunStatus::interrupted);
+  }
+  RunningService again(options);
+  REQUIRE(again.app().requeued() == std::vector<std::int64_t>{id});
+  auto c = again.client();
+  const json done = wait_for_status(c, id, {"succeeded", "failed"}, 300s);
+  INFO(done.dump());
+  REQUIRE(done["status"] == "succeeded");
+  CHECK(done["result"]["push_segments"] == 2);
+  const std::string csv = c.Get(("/api/jobs/" + std::to_string(id) + "/artifacts/profile.csv").c_str())->body;
+  CHECK(csv == straight_csv);
 }
 
 TEST_CASE("a calibration job stopped by a shutdown resumes from its stored evaluations after the restart",
