@@ -56,6 +56,15 @@ std::vector<double> doubles(const json& a) {
   return v;
 }
 
+// After a restart: the service re-queued run `id` alone, and the run then succeeds.
+json finish_requeued(RunningService& svc, httplib::Client& c, long long id) {
+  REQUIRE(svc.app().requeued() == std::vector<std::int64_t>{id});
+  const json done = wait_for_status(c, id, {"succeeded", "failed"}, 300s);
+  INFO(done.dump());
+  REQUIRE(done["status"] == "succeeded");
+  return done;
+}
+
 }  // namespace
 
 TEST_CASE("a penetration job against an uploaded profile: binned profile, samples, field comparison", "[server][jobs]") {
@@ -204,11 +213,8 @@ TEST_CASE("a penetration job stopped by a shutdown continues from its push check
     REQUIRE(run->status == RunStatus::interrupted);
   }
   RunningService again(options);
-  REQUIRE(again.app().requeued() == std::vector<std::int64_t>{id});
   auto c = again.client();
-  const json done = wait_for_status(c, id, {"succeeded", "failed"}, 300s);
-  INFO(done.dump());
-  REQUIRE(done["status"] == "succeeded");
+  const json done = finish_requeued(again, c, id);
   CHECK(done["result"]["push_segments"] == 2);
   const std::string csv = c.Get(("/api/jobs/" + std::to_string(id) + "/artifacts/profile.csv").c_str())->body;
   CHECK(csv == straight_csv);
@@ -242,11 +248,8 @@ TEST_CASE("a calibration job stopped by a shutdown resumes from its stored evalu
   }
   REQUIRE(before.size() >= 2);
   RunningService again(options);
-  REQUIRE(again.app().requeued() == std::vector<std::int64_t>{id});
   auto c = again.client();
-  const json done = wait_for_status(c, id, {"succeeded", "failed"}, 300s);
-  INFO(done.dump());
-  REQUIRE(done["status"] == "succeeded");
+  const json done = finish_requeued(again, c, id);
   CHECK(done["result"]["evaluations"]["replayed"].get<int>() >= static_cast<int>(before.size()));
   const json items = body_of(c.Get(("/api/jobs/" + std::to_string(id) + "/iterations").c_str()))["items"];
   // The history survived, and no parameter point was simulated twice.
