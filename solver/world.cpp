@@ -599,38 +599,54 @@ void World::integrate_range(int t, int32_t i0, int32_t i1, bool add_spill) {
   if (i0 >= i1) return;
   const double dt = dt_s;
   const double alpha = params.local_damping;
-  const Vec3 g = params.gravity;
+  const double gx = params.gravity.x(), gy = params.gravity.y(), gz = params.gravity.z();
   const size_t n_ext = external_force.size();
   double max_d2 = scratch_[t].max_disp2;
+  // Scalars, not Vec3 temporaries: the damped components, computed one by one, were packed on
+  // the stack and read back by 16-byte loads the store buffer cannot forward (ForceSink::add).
+  // The operations and their order are Vec3's, so the results are bit for bit the same.
   for (int32_t i = i0; i < i1; ++i) {
-    Vec3 F = p.force[i], M = p.torque[i];
+    double* const fp = p.force[i].data();
+    double* const mp = p.torque[i].data();
+    double fx = fp[0], fy = fp[1], fz = fp[2], mx = mp[0], my = mp[1], mz = mp[2];
     if (add_spill) {
       // Earlier partitions' contributions, in partition order.
       for (int s = 0; s < t; ++s) {
         const PartitionPlan& ps = parts_[s];
         if (i < ps.end || i > ps.hi) continue;
         const double* sp = scratch_[s].spill.data() + 6 * static_cast<size_t>(i - ps.end);
-        F += Vec3(sp[0], sp[1], sp[2]);
-        M += Vec3(sp[3], sp[4], sp[5]);
+        fx += sp[0], fy += sp[1], fz += sp[2];
+        mx += sp[3], my += sp[4], mz += sp[5];
       }
     }
-    if (static_cast<size_t>(i) < n_ext) F += external_force[i];
-    p.force[i] = F;
-    p.torque[i] = M;
+    if (static_cast<size_t>(i) < n_ext) {
+      const Vec3& e = external_force[i];
+      fx += e.x(), fy += e.y(), fz += e.z();
+    }
+    fp[0] = fx, fp[1] = fy, fp[2] = fz;
+    mp[0] = mx, mp[1] = my, mp[2] = mz;
+    double* const v = p.vel[i].data();
     if (motion[i] == kDynamic) {
-      Vec3 f = F + p.mass[i] * g;
-      Vec3 m = M;
+      double* const w = p.angvel[i].data();
+      const double mass = p.mass[i];
+      fx += mass * gx, fy += mass * gy, fz += mass * gz;
       if (alpha > 0.0) {
-        for (int c = 0; c < 3; ++c) {
-          f[c] -= alpha * std::abs(f[c]) * sgn(p.vel[i][c]);
-          m[c] -= alpha * std::abs(m[c]) * sgn(p.angvel[i][c]);
-        }
+        fx -= alpha * std::abs(fx) * sgn(v[0]);
+        fy -= alpha * std::abs(fy) * sgn(v[1]);
+        fz -= alpha * std::abs(fz) * sgn(v[2]);
+        mx -= alpha * std::abs(mx) * sgn(w[0]);
+        my -= alpha * std::abs(my) * sgn(w[1]);
+        mz -= alpha * std::abs(mz) * sgn(w[2]);
       }
-      p.vel[i] += (dt * p.inv_mass[i]) * f;
-      p.angvel[i] += (dt * p.inv_inertia[i]) * m;
+      const double a = dt * p.inv_mass[i], b = dt * p.inv_inertia[i];
+      v[0] += a * fx, v[1] += a * fy, v[2] += a * fz;
+      w[0] += b * mx, w[1] += b * my, w[2] += b * mz;
     }
-    p.pos[i] += dt * p.vel[i];
-    max_d2 = std::max(max_d2, (p.pos[i] - ref_pos_[i]).squaredNorm());
+    double* const x = p.pos[i].data();
+    const double* const r = ref_pos_[i].data();
+    x[0] += dt * v[0], x[1] += dt * v[1], x[2] += dt * v[2];
+    const double dx = x[0] - r[0], dy = x[1] - r[1], dz = x[2] - r[2];
+    max_d2 = std::max(max_d2, (dx * dx + dy * dy) + dz * dz);
   }
   scratch_[t].max_disp2 = max_d2;
 }
