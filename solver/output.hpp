@@ -44,8 +44,9 @@ class VtuSeries {
   std::string pvd_path() const { return dir_ + "/" + prefix_ + ".pvd"; }
   const PvdIndex& index() const { return index_; }
   // A resumed run continues the numbering and the index of the frames already written.
-  void restore(std::vector<std::string> files, std::vector<std::pair<std::string, double>> entries) {
-    files_ = std::move(files);
+  void restore(std::vector<std::pair<std::string, double>> entries) {
+    files_.clear();
+    for (const auto& e : entries) files_.push_back(e.first);
     index_.restore(std::move(entries));
   }
 

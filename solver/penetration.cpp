@@ -56,7 +56,7 @@ void validate_penetration(const Scenario& s) {
     throw ConfigError("penetration.comparison_step_m", "must not exceed penetration.depth_m");
 }
 
-PushState begin_push(World& w, const Scenario& s, double surface_m) {
+PushState begin_push(World& w, const Scenario& s, double surface_m, int n_frames) {
   const PenetrationConfig& pc = s.penetration;
   const PenetrometerGeometry g = penetrometer_geometry(pc);
   // The tool's surface, with the soil-metal interface effect when it is on.
@@ -82,7 +82,7 @@ PushState begin_push(World& w, const Scenario& s, double surface_m) {
   w.walls[st.shaft_wall].velocity = v;
   st.start_step = w.step_index;
   st.next_sample_m = pc.sample_every_m;
-  st.next_frame_m = pc.depth_m / std::max(1, s.output.vtu_frames);
+  st.next_frame_m = pc.depth_m / std::max(1, n_frames);
   return st;
 }
 
@@ -167,8 +167,7 @@ PenetrationRun push_cone(World& w, const Scenario& s, double surface_m, std::ato
                          const ProgressFn& progress, int n_frames,
                          const std::function<void(const World&, double)>& frame, long long max_steps) {
   const auto t0 = std::chrono::steady_clock::now();
-  PushState st = begin_push(w, s, surface_m);
-  st.next_frame_m = s.penetration.depth_m / std::max(1, n_frames);
+  PushState st = begin_push(w, s, surface_m, n_frames);
   if (frame) frame(w, 0.0);
   PenetrationRun run = continue_push(w, s, st, cancel, progress, n_frames, frame, max_steps);
   run.wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
@@ -477,10 +476,7 @@ PenetrationOutcome run_penetration(const Scenario& s, const RunContext& ctx, con
     vtu = VtuSeries(ctx.out_dir, "particles");
     tool_pvd = PvdIndex(ctx.out_dir + "/penetrometer.pvd");
     if (checkpoints.resume) {
-      std::vector<std::string> names;
-      auto particle_frames = frames_from_json(resumed.value("particle_frames", json()), "push_state.particle_frames");
-      for (const auto& e : particle_frames) names.push_back(e.first);
-      vtu.restore(names, std::move(particle_frames));
+      vtu.restore(frames_from_json(resumed.value("particle_frames", json()), "push_state.particle_frames"));
       auto tool_frames = frames_from_json(resumed.value("penetrometer_frames", json()), "push_state.penetrometer_frames");
       frame_no = static_cast<int>(tool_frames.size());
       tool_pvd.restore(std::move(tool_frames));
@@ -498,7 +494,7 @@ PenetrationOutcome run_penetration(const Scenario& s, const RunContext& ctx, con
     tool_pvd.add(name, world.time_s);
   };
   if (!checkpoints.resume) {
-    st = begin_push(w, s, st.surface_m);
+    st = begin_push(w, s, st.surface_m, s.output.vtu_frames);
     frame(w, 0.0);
   }
   const json config_json = scenario_to_json(s);

@@ -58,8 +58,9 @@ struct PushCheckpointing {
 using PushCheckpointFn = std::function<void(const World&, const PushState&)>;
 
 // Adds the penetrometer to a prepared, bonded world (tool material, cone and shaft at the
-// surface) and returns the state of a push that has not moved yet.
-PushState begin_push(World& w, const Scenario& s, double surface_m);
+// surface) and returns the state of a push that has not moved yet (its first of `n_frames`
+// frames due one frame step down).
+PushState begin_push(World& w, const Scenario& s, double surface_m, int n_frames);
 
 // Pushes from `st` to the target depth. `frame(world, depth)` is called at `n_frames` evenly
 // spaced depths (VTU output), `checkpoint(world, st)` every `checkpoint_every_m` of depth (> 0).
