@@ -463,7 +463,11 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
   for (const auto& run : base["replicates"]["runs"]) reps.push_back(doubles_of(run["profile"]["ci_mpa"]));
   // A few replicates estimate each depth's spread poorly: pooled over the depths as well.
   const SimulatedSpread spread = simulated_spread(reps, n);
-  const std::vector<double>& sim_sd = spread.sd_mpa;
+  // Each replicate is one packing, while every evaluation's profile (the calibrated one and the
+  // candidates') is the mean over calibration.seeds: its spread is one packing's over sqrt(S).
+  const size_t packings = std::max<size_t>(1, base_spec.seeds.size());
+  std::vector<double> sim_sd(n);
+  for (size_t k = 0; k < n; ++k) sim_sd[k] = spread.sd_mpa[k] / std::sqrt(static_cast<double>(packings));
   std::vector<double> sigma(n);
   // A few probes' sd is a poor estimate where readings are few or clipped at zero (shallow
   // depths): it is floored at the objective's sd_floor_mpa before it becomes a standard error.
@@ -770,7 +774,8 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
                             {"p_value", gap.p_value},
                             {"alpha", dspec.alpha}, {"significant", gap.significant}, {"rho", gap.rho},
                             {"field_rho", field_rho}, {"field_rho_source", field_rho_source}, {"replicate_rho", replicate_rho},
-                            {"spread_c2_mpa", spread.c2_mpa}, {"spread_dof", spread.dof}}},
+                            {"spread_c2_mpa", spread.c2_mpa}, {"spread_dof", spread.dof},
+                            {"packings_per_evaluation", packings}}},
               {"base", {{"parameters", base["best"]["parameters"]}, {"objective", base["best"]["objective"]},
                         {"rms_z", rms0}, {"mare_pct", mare0}, {"criterion", bic0}, {"held_out_error", cv0}}},
               {"profile", profile},

@@ -319,6 +319,61 @@ TEST_CASE("a nested candidate never fits worse than the base: a refit that ends 
   CHECK(c["counts"] == false);
 }
 
+TEST_CASE("the model's spread is one packing's over sqrt(S) when each evaluation averages S packings",
+          "[diagnosis][spread]") {
+  // A stand-in with a packing's own roughness: each seed adds a fixed Gaussian deviation of sd
+  // c sqrt(CI) at every depth (var = c^2 CI, the pooled form of step 2), independent of the
+  // parameters. The replicates are single packings, the calibrated profile the mean of four: the
+  // residuals' simulated part then has a quarter of a replicate's variance, and the whitened z
+  // must be near unit normal. Counting a single packing's spread instead inflates sigma about
+  // twofold and mean z^2 falls by a factor of about four.
+  const double c = 0.1;  // MPa^0.5: sd 0.08 MPa where CI = 0.64 MPa
+  const SimulateFn clean = surrogate();
+  const SimulateFn rough = [clean, c](const Scenario& sc, const std::vector<double>& depths, std::atomic<bool>* cancel) {
+    SimulatedProfile p = clean(sc, depths, cancel);
+    for (size_t k = 0; k < p.ci_mpa.size(); ++k) {
+      std::uint64_t h = static_cast<std::uint64_t>(sc.seed) * 0x9E3779B97F4A7C15ull + (k + 1) * 0xBF58476D1CE4E5B9ull;
+      auto next = [&h] {
+        h += 0x9E3779B97F4A7C15ull;
+        std::uint64_t z = h;
+        z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
+        z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
+        return (static_cast<double>((z ^ (z >> 31)) >> 11) + 0.5) / 9007199254740992.0;
+      };
+      const double u1 = next(), u2 = next();
+      const double gauss = std::sqrt(-2.0 * std::log(u1)) * std::cos(2.0 * M_PI * u2);
+      p.ci_mpa[k] += c * std::sqrt(std::max(p.ci_mpa[k], 0.0)) * gauss;
+    }
+    return p;
+  };
+  Scenario s = diagnosis_case(json{{"effects", {"compacted_layer"}}, {"confirm", 0}});
+  json cal = s.extra["calibration"];
+  cal["seeds"] = {1, 2, 3, 4};
+  cal["replicates"] = 8;  // enough single packings to estimate c^2 well (8 x 14 degrees of freedom)
+  cal["replicate_seeds"] = {1001, 1002, 1003, 1004, 1005, 1006, 1007, 1008};
+  s.extra["calibration"] = cal;
+  s = diagnosis_scenario_from_json(scenario_to_json(s));
+  double z2 = 0.0;
+  int count = 0;
+  for (std::uint64_t draw = 1; draw <= 4; ++draw) {
+    const json report = run_diagnosis(s, field_of("none", {}, 100 + draw), RunContext{}, {rough, {}});
+    INFO(report["gap_test"].dump());
+    CHECK(report["gap_test"]["packings_per_evaluation"] == 4);
+    for (const auto& row : report["profile"]) {
+      // The model's spread used is the replicates' (at least their own sd at the depth) over 2.
+      CHECK(2.0 * row["sim_sd_mpa"].get<double>() >= row["replicate_sd_mpa"].get<double>() * (1.0 - 1e-12));
+      z2 += row["z"].get<double>() * row["z"].get<double>();
+      ++count;
+    }
+  }
+  // 60 z values. sigma is conservative by construction (each depth takes the larger of its own
+  // replicate sd and the pooled one, and the fit takes one degree of freedom): measured 0.62.
+  // Counting one packing's spread, as before this check, gives 0.19: the bounds sit between.
+  INFO("mean z^2 " << z2 / count);
+  CHECK(z2 / count > 0.4);
+  CHECK(z2 / count < 1.5);
+}
+
 TEST_CASE("diagnosis finds a planted strength gradient", "[diagnosis]") {
   const json report =
       run_diagnosis(diagnosis_case(), field_of("strength_gradient", {{"per_m", 15.0}}), RunContext{}, {surrogate(), {}});
