@@ -18,6 +18,7 @@
 #include "optimizer/blindcheck.hpp"
 #include "optimizer/diagnosis.hpp"
 #include "solver/output.hpp"
+#include "solver/types.hpp"
 #include "test_util.hpp"
 #include "optimizer/synth.hpp"
 
@@ -331,19 +332,8 @@ TEST_CASE("the model's spread is one packing's over sqrt(S) when each evaluation
   const SimulateFn clean = surrogate();
   const SimulateFn rough = [clean, c](const Scenario& sc, const std::vector<double>& depths, std::atomic<bool>* cancel) {
     SimulatedProfile p = clean(sc, depths, cancel);
-    for (size_t k = 0; k < p.ci_mpa.size(); ++k) {
-      std::uint64_t h = static_cast<std::uint64_t>(sc.seed) * 0x9E3779B97F4A7C15ull + (k + 1) * 0xBF58476D1CE4E5B9ull;
-      auto next = [&h] {
-        h += 0x9E3779B97F4A7C15ull;
-        std::uint64_t z = h;
-        z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
-        z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
-        return (static_cast<double>((z ^ (z >> 31)) >> 11) + 0.5) / 9007199254740992.0;
-      };
-      const double u1 = next(), u2 = next();
-      const double gauss = std::sqrt(-2.0 * std::log(u1)) * std::cos(2.0 * M_PI * u2);
-      p.ci_mpa[k] += c * std::sqrt(std::max(p.ci_mpa[k], 0.0)) * gauss;
-    }
+    Rng packing(static_cast<std::uint64_t>(sc.seed));  // the same deviations for every parameter
+    for (double& ci : p.ci_mpa) ci += c * std::sqrt(std::max(ci, 0.0)) * packing.normal();
     return p;
   };
   Scenario s = diagnosis_case(json{{"effects", {"compacted_layer"}}, {"confirm", 0}});
@@ -367,8 +357,8 @@ TEST_CASE("the model's spread is one packing's over sqrt(S) when each evaluation
     }
   }
   // 60 z values. sigma is conservative by construction (each depth takes the larger of its own
-  // replicate sd and the pooled one, and the fit takes one degree of freedom): measured 0.62.
-  // Counting one packing's spread, as before this check, gives 0.19: the bounds sit between.
+  // replicate sd and the pooled one, and the fit takes one degree of freedom): measured 0.73.
+  // Counting one packing's spread, as before this check, gives 0.20: the bounds sit between.
   INFO("mean z^2 " << z2 / count);
   CHECK(z2 / count > 0.4);
   CHECK(z2 / count < 1.5);
