@@ -40,7 +40,8 @@ DiagnosisSpec diagnosis_spec_from_scenario(const Scenario& s) {
   const json& o = s.extra["diagnosis"];
   if (!o.is_object()) throw ConfigError("diagnosis", "must be an object");
   static const std::set<std::string> known = {"effects", "confirm", "confirm_max_evals", "alpha", "z_flag", "blocks",
-                                              "bic_margin", "cv_margin", "class_bic_window", "field_rho"};
+                                              "bic_margin", "cv_margin", "class_bic_window", "field_rho",
+                                              "confirm_fresh", "fresh_bic_margin"};
   for (auto it = o.begin(); it != o.end(); ++it)
     if (!known.count(it.key())) throw ConfigError("diagnosis." + it.key(), "unknown key");
   if (o.contains("effects")) {
@@ -65,6 +66,11 @@ DiagnosisSpec diagnosis_spec_from_scenario(const Scenario& s) {
   d.cv_margin = number_in(o, "cv_margin", d.cv_margin, 0, 0.99);
   d.class_bic_window = number_in(o, "class_bic_window", d.class_bic_window, 0, 100);
   d.field_rho = number_in(o, "field_rho", d.field_rho, 0, 0.9);
+  if (o.contains("confirm_fresh")) {
+    if (!o["confirm_fresh"].is_boolean()) throw ConfigError("diagnosis.confirm_fresh", "must be true or false");
+    d.confirm_fresh = o["confirm_fresh"].get<bool>();
+  }
+  d.fresh_bic_margin = number_in(o, "fresh_bic_margin", d.fresh_bic_margin, 0, 100);
   return d;
 }
 
@@ -72,7 +78,7 @@ json diagnosis_spec_to_json(const DiagnosisSpec& d) {
   return {{"effects", d.effects},       {"confirm", d.confirm}, {"confirm_max_evals", d.confirm_max_evals},
           {"alpha", d.alpha},           {"z_flag", d.z_flag},   {"blocks", d.blocks},
           {"bic_margin", d.bic_margin}, {"cv_margin", d.cv_margin}, {"class_bic_window", d.class_bic_window},
-          {"field_rho", d.field_rho}};
+          {"field_rho", d.field_rho},   {"confirm_fresh", d.confirm_fresh}, {"fresh_bic_margin", d.fresh_bic_margin}};
 }
 
 Scenario diagnosis_scenario_from_json(const json& j) {
@@ -722,6 +728,41 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
     const double cv = cand["screen"]["held_out_error"].get<double>();
     cand["counts"] = gap.significant && bic < bic0 - dspec.bic_margin && std::isfinite(cv) && std::isfinite(cv0) &&
                      cv < (1.0 - dspec.cv_margin) * cv0;
+    cand["fresh"] = nullptr;
+    if (cand["counts"] == true && dspec.confirm_fresh) {
+      // The refit's best point and the base's on packings neither was fitted on: the replicate
+      // seeds, where the base has already run. Both sides are means over the same R packings,
+      // scored like step 3 with the spread of such a mean, so that a win drawn by the refit's
+      // luck on its own packings (expected ahead by nothing there, behind by the penalty) drops out.
+      const std::vector<long long>& seeds = base_spec.replicate_seeds;
+      std::vector<double> v;
+      for (const auto& p : full.parameters) v.push_back(fitted[p.id].get<double>());
+      CalibrationEvaluator fresh_eval(sc, full, data, cache, callbacks.simulate, nullptr, ctx.cancel);
+      fresh_eval.prepare(seeds);
+      log("fresh packings: base + " + e);
+      const EvaluationResult fresh = fresh_eval.evaluate(v, seeds);
+      const double rr = static_cast<double>(reps.size());
+      std::vector<double> fresh_sd(n), sigma_f(n), z_base(n), z_cand(n), base_mean(n, 0.0);
+      for (size_t k = 0; k < n; ++k) {
+        for (const auto& rep : reps) base_mean[k] += rep[k] / rr;
+        fresh_sd[k] = spread.sd_mpa[k] / std::sqrt(rr);
+        sigma_f[k] = std::max(1e-3, std::sqrt(field_se[k] * field_se[k] + fresh_sd[k] * fresh_sd[k]));
+        z_base[k] = (field[k] - base_mean[k]) / sigma_f[k];
+        z_cand[k] = k < fresh.profile.ci_mpa.size() ? (field[k] - fresh.profile.ci_mpa[k]) / sigma_f[k] : std::nan("");
+      }
+      const Eigen::MatrixXd w_f = whitener(residual_correlation(field_se, field_rho, fresh_sd, replicate_rho, sigma_f));
+      const double q_base_f = whitened_q(z_base, w_f), q_cand_f = whitened_q(z_cand, w_f);
+      const double delta_f = q_cand_f - q_base_f + (k_params - p_base) * std::log(static_cast<double>(n));
+      const bool ahead = std::isfinite(delta_f) && delta_f < -dspec.fresh_bic_margin;
+      // (nlohmann writes a non-finite number as null)
+      cand["fresh"] = {{"seeds", seeds},
+                       {"q_base", q_base_f},
+                       {"q_candidate", q_cand_f},
+                       {"delta_bic", delta_f},
+                       {"simulated_mpa", fresh.profile.ci_mpa},
+                       {"stays_ahead", ahead}};
+      cand["counts"] = ahead;
+    }
     cand["simulated_mpa"] = sim1;
   }
   for (auto& cand : candidates)

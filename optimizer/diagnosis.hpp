@@ -15,7 +15,8 @@
 //     parameters, so that the base cannot silently absorb the effect);
 //  5. ranking by BIC = Q + k ln n and by the error on held-out depth blocks; a candidate counts
 //     only when its BIC is lower than the base's by more than `bic_margin` and its held-out
-//     error is lower by more than `cv_margin` (relative).
+//     error is lower by more than `cv_margin` (relative), and, re-run on the replicate packings
+//     (`confirm_fresh`), it still beats the base's replicates by `fresh_bic_margin`.
 #include <string>
 #include <vector>
 
@@ -39,6 +40,12 @@ struct DiagnosisSpec {
   double bic_margin = 6.0;           // "strong" evidence on the BIC scale
   double cv_margin = 0.2;            // held-out error at least 20 % lower
   double class_bic_window = 2.0;     // candidates within this BIC of the best are indistinguishable
+  // A counting candidate is re-run on the replicate packings, which neither its refit nor the base
+  // calibration has seen, and counts only if its BIC there is still below the base replicates'
+  // by more than fresh_bic_margin. On a chaotic DEM a refit and the base are different draws of
+  // the packings' noise: a refit can win by luck on the packings it was fitted on.
+  bool confirm_fresh = true;
+  double fresh_bic_margin = 2.0;     // "positive" evidence on the BIC scale
   // Lag-1 correlation of the field noise between neighbouring compared depths, assumed where
   // the data carry no probe series (a profile of mean, sd and n only). Where they do (an
   // Eijkelkamp export, synthetic probes) the probes' own pooled correlation is used instead,

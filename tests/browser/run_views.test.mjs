@@ -131,6 +131,8 @@ test("run pages of shear, sweep and calibration jobs draw their plots and tables
     assert.match(await page.textContent("#diagnosis-verdict"), /compacted_layer/);
     await page.waitForFunction(() => document.querySelectorAll("#candidate-table tbody tr").length === 6);
     await page.waitForSelector("#flagged-table tbody tr");
+    // The named effect passed the check on the replicate packings; the table says so.
+    assert.match(await page.textContent("#candidate-table"), /stays ahead/);
     assert.match(await page.textContent("#diagnosis-chart"), /with compacted_layer/);
     await shot(page, "diagnosis");
 

@@ -249,6 +249,8 @@ TEST_CASE("diagnosis spec errors name the field", "[diagnosis][config]") {
   CHECK(field_of_error({{"effects", {"compacted_layer", "teleportation"}}}) == "diagnosis.effects[1]");
   CHECK(field_of_error({{"alpha", 2.0}}) == "diagnosis.alpha");
   CHECK(field_of_error({{"confrim", 2}}) == "diagnosis.confrim");
+  CHECK(field_of_error({{"confirm_fresh", "yes"}}) == "diagnosis.confirm_fresh");
+  CHECK(field_of_error({{"fresh_bic_margin", -1.0}}) == "diagnosis.fresh_bic_margin");
   CHECK(field_of_error({{"effects", {"strength_gradient"}}, {"confirm", 1}}) == "(accepted)");
   Scenario s = diagnosis_case();
   json cal = s.extra["calibration"];
@@ -286,6 +288,10 @@ TEST_CASE("diagnosis finds a planted compacted layer, where it lies, and how far
     CHECK(c["shrink_pct"].get<double>() > 50.0);
     CHECK(c["params"]["compacted_layer.factor"].get<double>() == Approx(3.0).epsilon(0.25));
     CHECK(c["params"]["compacted_layer.top_depth_m"].get<double>() == Approx(0.06).margin(0.006));
+    // A real effect stays ahead of the base on packings it was not fitted on.
+    REQUIRE(c["fresh"].is_object());
+    CHECK(c["fresh"]["stays_ahead"] == true);
+    CHECK(c["fresh"]["delta_bic"].get<double>() < -report["spec"]["fresh_bic_margin"].get<double>());
   }
 }
 
@@ -496,4 +502,45 @@ TEST_CASE("a planted lateral boundary is screened first and its refit recovers t
   std::sort(recovered.begin(), recovered.end());
   CHECK(recovered[recovered.size() / 2] == Approx(40.0).epsilon(0.10));
   for (double kpa : recovered) CHECK(kpa == Approx(40.0).epsilon(0.35));
+}
+
+TEST_CASE("a refit that wins only on the packings it was fitted on is not named: the fresh-packing check",
+          "[diagnosis][fresh]") {
+  // On the DEM a candidate's refit and the base calibration are different chaotic draws of the
+  // same packings, and a refit can beat the base there by luck. Planted here in its plainest
+  // form: on the calibration packing (seed 1) the stand-in's tool interface happens to look like
+  // a strength gradient, which the field has (15 /m); on any other packing it is what it is, a
+  // scaling of the profile, which the base strength already provides. The BIC and the held-out
+  // blocks see only the calibration packing and count the tool interface; re-run on the
+  // replicate packings it falls behind the base, and the verdict must not name it.
+  const SimulateFn clean = surrogate();
+  const SimulateFn lucky = [clean](const Scenario& sc, const std::vector<double>& depths, std::atomic<bool>* cancel) {
+    if (!sc.effects.tool_interface.enabled || sc.seed >= 1000) return clean(sc, depths, cancel);
+    Scenario as_gradient = sc;
+    as_gradient.effects.tool_interface.enabled = false;
+    as_gradient.effects.strength_gradient.enabled = true;
+    as_gradient.effects.strength_gradient.per_m = 50.0 * std::max(0.0, sc.effects.tool_interface.friction - 0.3);
+    return clean(as_gradient, depths, cancel);
+  };
+  const MeasuredProfile field = field_of("strength_gradient", {{"per_m", 15.0}});
+  const json spec{{"effects", {"tool_interface"}}, {"confirm", 1}};
+  json without_check = spec;
+  without_check["confirm_fresh"] = false;
+  const json fooled = run_diagnosis(diagnosis_case(without_check), field, RunContext{}, {lucky, {}});
+  INFO(fooled.dump(1));
+  REQUIRE(fooled["gap_test"]["significant"] == true);
+  CHECK(fooled["verdict"]["kind"] == "effect");  // what the check is there to prevent
+  CHECK(fooled["candidates"][0]["fresh"].is_null());
+
+  const json report = run_diagnosis(diagnosis_case(spec), field, RunContext{}, {lucky, {}});
+  INFO(report.dump(1));
+  CHECK(report["spec"]["confirm_fresh"] == true);  // the default
+  const json& c = report["candidates"][0];
+  CHECK(c["delta_bic"].get<double>() < -6.0);  // ahead on its own packing, as above
+  REQUIRE(c["fresh"].is_object());
+  CHECK(c["fresh"]["seeds"] == json({1001, 1002, 1003}));
+  CHECK(c["fresh"]["delta_bic"].get<double>() > 0.0);
+  CHECK(c["fresh"]["stays_ahead"] == false);
+  CHECK(c["counts"] == false);
+  CHECK(report["verdict"]["kind"] == "none");
 }

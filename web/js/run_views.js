@@ -290,12 +290,14 @@ async function diagnosisView(container, job, ctx) {
       : h("p", { class: "muted" }, "none"),
     h("h4", {}, "Candidates"),
     table("candidate-table", ["effect", "screen rank", "confirmed", "parameters", "shrink (%)", "MARE after (%)",
-                              "gap explained", "ΔBIC", "held-out error (base)", "counts", "like the base"],
+                              "gap explained", "ΔBIC", "held-out error (base)", "ΔBIC, fresh packings", "counts",
+                              "like the base"],
       r.candidates.map((c) => [c.effect, c.screen_rank, c.confirmed ? "yes" : "no",
         Object.entries(c.params || {}).map(([k, x]) => k + " = " + fmtNumber(x)).join(", ") || "–",
         c.shrink_pct, c.mare_after_pct, c.explained_fraction, c.delta_bic,
         c.held_out_error !== undefined ? fmtNumber(c.held_out_error) + " (" + fmtNumber(c.held_out_error_base) + ")"
                                        : fmtNumber(c.screen.held_out_error),
+        c.fresh ? fmtNumber(c.fresh.delta_bic) + (c.fresh.stays_ahead ? " (stays ahead)" : " (falls behind)") : "–",
         c.counts ? "yes" : "no", c.absorbed_by_base ? "indistinguishable" : ""])));
   ctx.track(ciDepthChart(chart, {
     measured: { depth_m: depth, ci_mpa: p.map((row) => row.field_mpa), sd_mpa: p.map((row) => row.field_sd_mpa), label: "measured mean" },
