@@ -80,7 +80,8 @@ json run_blindcheck(const Scenario& s, const BlindCheckOptions& opt, const RunCo
   const SimulateFn sim = simulate;
   const std::string cache = sample_cache_dir.empty() && !ctx.out_dir.empty() ? ctx.out_dir + "/sample_cache" : sample_cache_dir;
   json cases = json::array();
-  int correct = 0, correct_with_base_class = 0, none_cases = 0, false_pos = 0, identifiable_cases = 0, identifiable_correct = 0;
+  int correct = 0, correct_with_base_class = 0, none_cases = 0, false_pos = 0, identifiable_cases = 0, identifiable_correct = 0,
+      wrong_effects = 0, fresh_stopped = 0;
   std::vector<double> overlaps, param_err, shrinks;
   for (int c = 0; c < opt.cases; ++c) {
     if (ctx.cancel && ctx.cancel->load()) throw Cancelled();
@@ -136,6 +137,16 @@ json run_blindcheck(const Scenario& s, const BlindCheckOptions& opt, const RunCo
       ok = std::find(v["effects"].begin(), v["effects"].end(), truth) != v["effects"].end();
     }
     correct += ok;
+    // An effect case given an effect (or class) that is not its truth: the worst outcome, worse
+    // than an honest "none".
+    const bool wrong_effect = truth != "none" && v["kind"] != "none" && !ok;
+    wrong_effects += wrong_effect;
+    // Candidates that counted on their own packings and fell behind the base on fresh ones.
+    json stopped = json::array();
+    for (const auto& cand : report["candidates"])
+      if (cand.contains("fresh") && cand["fresh"].is_object() && cand["fresh"]["stays_ahead"] == false)
+        stopped.push_back(cand["effect"]);
+    fresh_stopped += !stopped.empty();
     // The report may also say that no profile of this kind tells the truth from a change of the
     // base parameters (verdict none, the truth listed as indistinguishable from the base): a class
     // {no effect, those effects} that holds the truth. Scored apart from the strict top-1.
@@ -155,7 +166,8 @@ json run_blindcheck(const Scenario& s, const BlindCheckOptions& opt, const RunCo
       identifiable_correct += identifiable && ok;
     }
     json row{{"case", c}, {"truth", truth}, {"settings", json::object()}, {"verdict", v}, {"correct", ok},
-             {"in_base_class", in_base_class}, {"identifiable", identifiable}, {"base_parameters", parameters_json(spec, base_values)}};
+             {"in_base_class", in_base_class}, {"identifiable", identifiable}, {"wrong_effect", wrong_effect},
+             {"stopped_by_fresh_check", stopped}, {"base_parameters", parameters_json(spec, base_values)}};
     for (const auto& [k, x] : settings) row["settings"][k] = x;
     if (truth != "none") {
       std::set<double> flagged;
@@ -202,6 +214,10 @@ json run_blindcheck(const Scenario& s, const BlindCheckOptions& opt, const RunCo
            {"top1_rate_identifiable",
             identifiable_cases ? json(static_cast<double>(identifiable_correct) / identifiable_cases) : json(nullptr)},
            {"no_effect_cases", none_cases},
+           // Effect cases named a wrong effect or a class without the truth, and the cases in
+           // which the confirmation on fresh packings stopped a candidate that had counted.
+           {"wrong_effect_cases", wrong_effects},
+           {"fresh_check_stopped_cases", fresh_stopped},
            {"mean_flagged_overlap", mean(overlaps)},
            {"mean_parameter_error", mean(param_err)},
            {"mean_shrink_pct", mean(shrinks)},

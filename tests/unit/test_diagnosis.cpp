@@ -408,10 +408,14 @@ TEST_CASE("blind check on the stand-in: identifiable effects found, no false pos
   // Every case names its hidden truth and the verdict it got. A case credited to the class of
   // effects the base reproduces is a miss of the strict score whose report listed the truth as
   // indistinguishable from the base, and so a truth the profile could not identify.
-  int with_class = 0;
+  int with_class = 0, wrong = 0;
   for (const auto& c : r["cases"]) {
     CHECK(c["truth"].is_string());
     CHECK(c["verdict"]["kind"].is_string());
+    CHECK(c["stopped_by_fresh_check"].is_array());
+    // A wrong effect is an effect case with an effect or class verdict that misses the truth.
+    CHECK(c["wrong_effect"] == (c["truth"] != "none" && c["verdict"]["kind"] != "none" && c["correct"] == false));
+    wrong += c["wrong_effect"] == true;
     if (c["in_base_class"] == true) {
       CHECK(c["correct"] == false);
       CHECK(c["identifiable"] == false);
@@ -420,6 +424,8 @@ TEST_CASE("blind check on the stand-in: identifiable effects found, no false pos
     with_class += c["correct"] == true || c["in_base_class"] == true;
   }
   CHECK(r["top1_rate_with_base_class"].get<double>() == Approx(with_class / 15.0));
+  CHECK(r["wrong_effect_cases"] == wrong);
+  CHECK(r["fresh_check_stopped_cases"].is_number_integer());
   CHECK(r["top1_rate_with_base_class"].get<double>() >= r["top1_rate"].get<double>());
 }
 
