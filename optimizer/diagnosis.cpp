@@ -469,19 +469,13 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
   for (const auto& run : base["replicates"]["runs"]) reps.push_back(doubles_of(run["profile"]["ci_mpa"]));
   // A few replicates estimate each depth's spread poorly: pooled over the depths as well.
   const SimulatedSpread spread = simulated_spread(reps, n);
-  // Each replicate is one packing, while every evaluation's profile (the calibrated one and the
-  // candidates') is the mean over calibration.seeds: its spread is one packing's over sqrt(S).
-  const size_t packings = std::max<size_t>(1, base_spec.seeds.size());
-  std::vector<double> sim_sd(n);
-  for (size_t k = 0; k < n; ++k) sim_sd[k] = spread.sd_mpa[k] / std::sqrt(static_cast<double>(packings));
-  std::vector<double> sigma(n);
   // A few probes' sd is a poor estimate where readings are few or clipped at zero (shallow
   // depths): it is floored at the objective's sd_floor_mpa before it becomes a standard error.
   const double sd_floor = base_spec.objective.sd_floor_mpa;
-  std::vector<double> field_se(n);  // the field mean's standard error
+  std::vector<double> field_var(n), field_se(n);  // the field mean's variance and standard error
   for (size_t k = 0; k < n; ++k) {
     const double sd_k = std::max(sd[k], sd_floor);
-    sigma[k] = std::max(1e-3, std::sqrt(sd_k * sd_k / n_probes[k] + sim_sd[k] * sim_sd[k]));
+    field_var[k] = sd_k * sd_k / n_probes[k];
     field_se[k] = sd_k / std::sqrt(static_cast<double>(n_probes[k]));
   }
   // The field's own correlation where the data carry it (probe series), at the compared step.
@@ -497,10 +491,37 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
     }
   }
   const double replicate_rho = pooled_lag1_correlation(reps);
-  // Field and simulation noise are independent, each AR(1) with its own correlation: their
-  // sum's correlation between two depths weighs each by its share of the variance there.
-  const Eigen::MatrixXd corr = residual_correlation(field_se, field_rho, sim_sd, replicate_rho, sigma);
-  const Eigen::MatrixXd corr_w = whitener(corr);
+  // The noise of field - model when the model's profile is the mean over `packings` packings: the
+  // replicates are single packings, so its simulated part is one packing's spread over
+  // sqrt(packings). Field and simulation noise are independent, each AR(1) with its own
+  // correlation: their sum's correlation between two depths weighs each by its share there.
+  struct ResidualNoise {
+    std::vector<double> sim_sd, sigma;
+    Eigen::MatrixXd corr, white;
+  };
+  auto noise_of_mean = [&](size_t packings) {
+    ResidualNoise z{std::vector<double>(n), std::vector<double>(n), {}, {}};
+    for (size_t k = 0; k < n; ++k) {
+      z.sim_sd[k] = spread.sd_mpa[k] / std::sqrt(static_cast<double>(packings));
+      z.sigma[k] = std::max(1e-3, std::sqrt(field_var[k] + z.sim_sd[k] * z.sim_sd[k]));
+    }
+    z.corr = residual_correlation(field_se, field_rho, z.sim_sd, replicate_rho, z.sigma);
+    z.white = whitener(z.corr);
+    return z;
+  };
+  // The whitened misfit Q of a simulated profile under that noise.
+  auto misfit_q = [&](const std::vector<double>& sim, const ResidualNoise& noise) {
+    std::vector<double> z(n);
+    for (size_t k = 0; k < n; ++k) z[k] = k < sim.size() ? (field[k] - sim[k]) / noise.sigma[k] : std::nan("");
+    return whitened_q(z, noise.white);
+  };
+  // Every evaluation's profile (the calibrated one and the candidates') is the mean over the
+  // calibration's S seeds.
+  const size_t packings = std::max<size_t>(1, base_spec.seeds.size());
+  const ResidualNoise noise = noise_of_mean(packings);
+  const std::vector<double>& sim_sd = noise.sim_sd;
+  const std::vector<double>& sigma = noise.sigma;
+  const Eigen::MatrixXd& corr = noise.corr;
   const int p_base = static_cast<int>(base_spec.size());
   const GapTest gap = gap_test(depth, field, sim0, sigma, corr, p_base, dspec.alpha, dspec.z_flag);
   log("gap test: Q = " + std::to_string(gap.q_white) + ", dof " + std::to_string(gap.dof) + ", p = " +
@@ -640,6 +661,14 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
     log("screened " + e + ": linearised Q " + std::to_string(fit.q));
   }
 
+  // The base's side of the confirmation on fresh packings (step 6): its replicates, scored once as
+  // their mean, which has the spread of R packings.
+  const ResidualNoise fresh_noise = noise_of_mean(reps.size());
+  std::vector<double> base_fresh_mpa(n, 0.0);
+  for (const auto& rep : reps)
+    for (size_t k = 0; k < n; ++k) base_fresh_mpa[k] += rep[k] / static_cast<double>(reps.size());
+  const double q_base_fresh = misfit_q(base_fresh_mpa, fresh_noise);
+
   // 4. Full recalibration of the most promising candidates: base and effect together.
   std::vector<size_t> order(screened.size());
   for (size_t k = 0; k < order.size(); ++k) order[k] = k;
@@ -691,9 +720,7 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
     const json refit = calibrate(sc, "base + " + e);
     std::vector<double> sim1;
     for (const auto& row : refit["best"]["profile"]) sim1.push_back(row["sim_binned_mpa"].get<double>());
-    std::vector<double> z1(n);
-    for (size_t k = 0; k < n; ++k) z1[k] = (field[k] - sim1[k]) / sigma[k];
-    double q1 = whitened_q(z1, corr_w);
+    double q1 = misfit_q(sim1, noise);
     json fitted = refit["best"]["parameters"];
     // With the base nested in it (mp.off_is_base; on the same packings the same profile) the
     // refit can never truly fit worse than the base. A short search on a chaotic DEM objective
@@ -741,22 +768,12 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
       fresh_eval.prepare(seeds);
       log("fresh packings: base + " + e);
       const EvaluationResult fresh = fresh_eval.evaluate(v, seeds);
-      const double rr = static_cast<double>(reps.size());
-      std::vector<double> fresh_sd(n), sigma_f(n), z_base(n), z_cand(n), base_mean(n, 0.0);
-      for (size_t k = 0; k < n; ++k) {
-        for (const auto& rep : reps) base_mean[k] += rep[k] / rr;
-        fresh_sd[k] = spread.sd_mpa[k] / std::sqrt(rr);
-        sigma_f[k] = std::max(1e-3, std::sqrt(field_se[k] * field_se[k] + fresh_sd[k] * fresh_sd[k]));
-        z_base[k] = (field[k] - base_mean[k]) / sigma_f[k];
-        z_cand[k] = k < fresh.profile.ci_mpa.size() ? (field[k] - fresh.profile.ci_mpa[k]) / sigma_f[k] : std::nan("");
-      }
-      const Eigen::MatrixXd w_f = whitener(residual_correlation(field_se, field_rho, fresh_sd, replicate_rho, sigma_f));
-      const double q_base_f = whitened_q(z_base, w_f), q_cand_f = whitened_q(z_cand, w_f);
-      const double delta_f = q_cand_f - q_base_f + (k_params - p_base) * std::log(static_cast<double>(n));
+      const double q_cand_f = misfit_q(fresh.profile.ci_mpa, fresh_noise);
+      const double delta_f = q_cand_f - q_base_fresh + (k_params - p_base) * std::log(static_cast<double>(n));
       const bool ahead = std::isfinite(delta_f) && delta_f < -dspec.fresh_bic_margin;
       // (nlohmann writes a non-finite number as null)
       cand["fresh"] = {{"seeds", seeds},
-                       {"q_base", q_base_f},
+                       {"q_base", q_base_fresh},
                        {"q_candidate", q_cand_f},
                        {"delta_bic", delta_f},
                        {"simulated_mpa", fresh.profile.ci_mpa},
