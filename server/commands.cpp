@@ -255,11 +255,12 @@ void print_median_rate(const std::string& problem, std::vector<double> rates, bo
 }
 
 int cmd_bench(int argc, char** argv) {
-  Args args(argc, argv, 2, {"n", "steps", "threads", "dump", "repeat", "config", "cache"},
+  Args args(argc, argv, 2, {"n", "steps", "threads", "dump", "repeat", "config", "cache", "touch-test"},
             {"json", "fast", "paper-rate"});
   if (args.help() || args.positional().empty()) {
     std::printf(
         "usage: conedem bench settle|dense [--n N] [--steps S] [--threads T] [--repeat R] [--json] [--dump FILE]\n"
+        "                                 [--touch-test auto|compact|branch]\n"
         "       conedem bench penetrate [--config FILE] [--n N] [--steps S] [--threads T] [--repeat R]\n"
         "                               [--fast|--paper-rate] [--cache DIR] [--json]\n\n"
         "settle, dense: a peer reference problem of the benchmark suite (same lattice and parameters\n"
@@ -275,6 +276,9 @@ int cmd_bench(int argc, char** argv) {
         "  --repeat R   repeat and report the median (default 1)\n"
         "  --json       one JSON line per run: particle_steps_per_s, wall_s, peak_rss_mb, threads\n"
         "  --dump FILE  final state 'id x y z vx vy vz wx wy wz' for the equivalence check\n"
+        "  --touch-test auto|compact|branch\n"
+        "               the sweep's touch test (default auto: both timed now and then, the faster\n"
+        "               kept; results are the same with either)\n"
         "  --config F   penetrate: scenario (default: the built-in defaults, the paper's model)\n"
         "  --fast       penetrate: 0.03 m/s (the documented fast rate); --paper-rate: 0.01 m/s\n"
         "  --cache DIR  penetrate: settled-sample cache (default out/bench/sample_cache)\n");
@@ -291,6 +295,11 @@ int cmd_bench(int argc, char** argv) {
   if (steps < (penetrate ? 0 : 1)) throw UsageError(penetrate ? "--steps must be >= 0" : "--steps must be >= 1");
   if (threads < 1 || threads > 256) throw UsageError("--threads must be in [1, 256]");
   if (repeat < 1) throw UsageError("--repeat must be >= 1");
+  const std::string touch_name = args.has("touch-test") ? args.get("touch-test") : std::string("auto");
+  TouchTest touch = TouchTest::kAuto;
+  if (touch_name == "compact") touch = TouchTest::kCompact;
+  else if (touch_name == "branch") touch = TouchTest::kBranch;
+  else if (touch_name != "auto") throw UsageError("--touch-test must be auto, compact or branch, not '" + touch_name + "'");
   if (penetrate) {
     Scenario s = args.has("config") ? load_scenario(args.get("config")) : Scenario{};
     apply_rate_flags(args, s);
@@ -305,7 +314,7 @@ int cmd_bench(int argc, char** argv) {
     const std::string cache = args.has("cache") ? args.get("cache") : std::string("out/bench/sample_cache");
     std::vector<double> rates;
     for (int r = 0; r < repeat; ++r) {
-      const json b = run_penetrate_bench(s, steps, threads, cache);
+      const json b = run_penetrate_bench(s, steps, threads, cache, touch);
       rates.push_back(b["particle_steps_per_s"].get<double>());
       if (args.has("json")) {
         std::printf("%s\n", b.dump().c_str());
@@ -323,7 +332,7 @@ int cmd_bench(int argc, char** argv) {
   }
   std::vector<double> rates;
   for (int r = 0; r < repeat; ++r) {
-    const BenchResult b = run_bench(problem, static_cast<size_t>(n), steps, threads, args.get("dump"));
+    const BenchResult b = run_bench(problem, static_cast<size_t>(n), steps, threads, args.get("dump"), touch);
     rates.push_back(b.particle_steps_per_s);
     if (args.has("json")) {
       json line{{"problem", b.problem},         {"n", b.n},
@@ -333,7 +342,8 @@ int cmd_bench(int argc, char** argv) {
                 {"particle_steps_per_s", b.particle_steps_per_s},
                 {"peak_rss_mb", b.peak_rss_mb}, {"bytes_per_particle", b.peak_rss_mb * 1048576.0 / b.n},
                 {"kinetic_energy_j", b.final_kinetic_j}, {"mean_z_m", b.mean_z_m},
-                {"n_contacts", b.n_contacts}};
+                {"n_contacts", b.n_contacts},
+                {"touch_branch_fraction", static_cast<double>(b.touch_branch_steps) / static_cast<double>(b.steps)}};
       std::printf("%s\n", line.dump().c_str());
     } else {
       std::printf("%s N=%zu steps=%lld threads=%d: loop %.3f s, %.3g particle-steps/s, peak RSS %.1f MiB, KE %.6e J\n",

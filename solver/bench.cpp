@@ -117,9 +117,11 @@ World make_bench_world(const std::string& problem, size_t n, int threads) {
   return w;
 }
 
-BenchResult run_bench(const std::string& problem, size_t n, long long steps, int threads, const std::string& dump_path) {
+BenchResult run_bench(const std::string& problem, size_t n, long long steps, int threads, const std::string& dump_path,
+                      TouchTest touch_test) {
   const auto t0 = std::chrono::steady_clock::now();
   World w = make_bench_world(problem, n, threads);
+  w.params.touch_test = touch_test;
   w.rebuild_neighbors();
   const auto t1 = std::chrono::steady_clock::now();
   const double c1 = process_cpu_s();
@@ -141,6 +143,7 @@ BenchResult run_bench(const std::string& problem, size_t n, long long steps, int
   for (const auto& x : w.p.pos) z += x.z();
   r.mean_z_m = z / n;
   r.n_contacts = w.packing_stats().n_contacts;
+  r.touch_branch_steps = w.touch_branch_steps();
   if (!dump_path.empty()) {
     FILE* f = std::fopen(dump_path.c_str(), "w");
     if (!f) throw std::runtime_error("cannot write " + dump_path);
@@ -156,7 +159,8 @@ BenchResult run_bench(const std::string& problem, size_t n, long long steps, int
   return r;
 }
 
-json run_penetrate_bench(Scenario s, long long steps, int threads, const std::string& cache_dir) {
+json run_penetrate_bench(Scenario s, long long steps, int threads, const std::string& cache_dir,
+                         TouchTest touch_test) {
   s.threads = threads;
   validate_penetration(s);
   const auto t0 = std::chrono::steady_clock::now();
@@ -164,10 +168,12 @@ json run_penetrate_bench(Scenario s, long long steps, int threads, const std::st
   bool cached = false;
   World w = load_or_prepare_sample(s, cache_dir, info, {}, nullptr, &cached);
   w.params.threads = threads;
+  w.params.touch_test = touch_test;
   const double surface = surface_height(w);
   const size_t n_bonds = install_layered_bonds(w, s, std::min(surface, s.container.height_m));
   const auto t1 = std::chrono::steady_clock::now();
   const double c1 = process_cpu_s();
+  const long long branch0 = w.touch_branch_steps();
   const PenetrationRun run = push_cone(w, s, surface, nullptr, {}, 0, {}, steps);
   const double c2 = process_cpu_s();
   const auto t2 = std::chrono::steady_clock::now();
@@ -190,6 +196,7 @@ json run_penetrate_bench(Scenario s, long long steps, int threads, const std::st
               {"setup_s", std::chrono::duration<double>(t1 - t0).count()},
               {"sample_from_cache", cached},
               {"particle_steps_per_s", rate},
+              {"touch_branch_fraction", run.steps > 0 ? static_cast<double>(w.touch_branch_steps() - branch0) / run.steps : 0.0},
               {"peak_rss_mb", rss_mb},
               {"bytes_per_particle", rss_mb * 1048576.0 / std::max(1.0, n)},
               {"n_bonds", n_bonds},

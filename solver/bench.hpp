@@ -21,19 +21,21 @@ struct BenchResult {
   double final_kinetic_j = 0.0;
   double mean_z_m = 0.0;
   size_t n_contacts = 0;
+  long long touch_branch_steps = 0;  // steps whose touch test was the branching form
 };
 
 // "settle": a lattice with 50 nm gaps falling into a 0.12 m box; "dense": the same lattice
 // pre-compressed by its own weight, at rest.
 World make_bench_world(const std::string& problem, size_t n, int threads);
 BenchResult run_bench(const std::string& problem, size_t n, long long steps, int threads,
-                      const std::string& dump_path = "");
+                      const std::string& dump_path = "", TouchTest touch_test = TouchTest::kAuto);
 // "penetrate": the bonded penetration model of a scenario (the paper's best rectangular model in
 // bench/penetrate_paper.json): the settled sample from `cache_dir` (prepared and stored when
 // missing; its time is `setup_s`), the layered bonds, then `steps` steps of the push timed
 // (all steps when <= 0). Besides the throughput it reports the stiffnesses in use, the step,
 // and the wall time the whole push to the target depth takes at the measured rate.
-json run_penetrate_bench(Scenario s, long long steps, int threads, const std::string& cache_dir);
+json run_penetrate_bench(Scenario s, long long steps, int threads, const std::string& cache_dir,
+                         TouchTest touch_test = TouchTest::kAuto);
 double peak_rss_mb();
 double process_cpu_s();  // CPU time of the process so far (all threads)
 

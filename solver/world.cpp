@@ -1,6 +1,7 @@
 #include "solver/world.hpp"
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <cstring>
 #include <fstream>
@@ -501,35 +502,51 @@ void World::sweep_partition(int t) {
       f[0] = fix, f[1] = fiy, f[2] = fiz;
       tq[0] = tix, tq[1] = tiy, tq[2] = tiz;
     };
-    // Which candidate pairs touch: branch-free compaction straight into the batch, whose centre
-    // offsets the test has just computed; a separated pair loses its history.
-    int m = 0;
-    for (int32_t i = i0; i < i1; ++i) {
-      const Vec3 xi = pos[i];
-      const double ri = radius[i];
-      for (int32_t k = c_first_[i], k1 = c_first_[i + 1]; k < k1; ++k) {
-        const int32_t j = cj[k];
-        const double rj = radius[j];
-        const double rsum = ri + rj;
-        const Vec3 d = pos[j] - xi;
-        const int touching = d.squaredNorm() < rsum * rsum;
-        pb.dx[m] = d.x();
-        pb.dy[m] = d.y();
-        pb.dz[m] = d.z();
-        pb.ri[m] = ri;
-        pb.rj[m] = rj;
-        pb.pair[m] = k;
-        pb.first[m] = i;
-        m += touching;
-        if (flag[k] & (touching ^ 1)) shear[k].setZero();
-        flag[k] = static_cast<uint8_t>(touching);
-        if (m == PairBatch::kSize) {
-          contact_batch(m);
-          m = 0;
+    // Which candidate pairs touch, straight into the batch, whose centre offsets the test has
+    // just computed; a separated pair loses its history. Two forms with the same outcome
+    // (WorldParams::touch_test): a branch-free compaction that writes every candidate and keeps
+    // the touching ones, or a branch that writes only those.
+    auto touch_test = [&](auto branch) {
+      int m = 0;
+      for (int32_t i = i0; i < i1; ++i) {
+        const Vec3 xi = pos[i];
+        const double ri = radius[i];
+        for (int32_t k = c_first_[i], k1 = c_first_[i + 1]; k < k1; ++k) {
+          const int32_t j = cj[k];
+          const double rj = radius[j];
+          const double rsum = ri + rj;
+          const Vec3 d = pos[j] - xi;
+          const int touching = d.squaredNorm() < rsum * rsum;
+          if constexpr (decltype(branch)::value) {
+            if (!touching) {
+              if (flag[k]) shear[k].setZero();
+              flag[k] = 0;
+              continue;
+            }
+            flag[k] = 1;
+          }
+          pb.dx[m] = d.x();
+          pb.dy[m] = d.y();
+          pb.dz[m] = d.z();
+          pb.ri[m] = ri;
+          pb.rj[m] = rj;
+          pb.pair[m] = k;
+          pb.first[m] = i;
+          if constexpr (!decltype(branch)::value) {
+            if (flag[k] & (touching ^ 1)) shear[k].setZero();
+            flag[k] = static_cast<uint8_t>(touching);
+          }
+          m += touching;
+          if (m == PairBatch::kSize) {
+            contact_batch(m);
+            m = 0;
+          }
         }
       }
-    }
-    if (m > 0) contact_batch(m);
+      if (m > 0) contact_batch(m);
+    };
+    if (touch_branch_) touch_test(std::true_type{});
+    else touch_test(std::false_type{});
     // The block's bonds, while its particles and their neighbours are in cache.
     bond_block(t, i0, i1);
 
@@ -814,9 +831,41 @@ void World::step() {
       parts_.size() != static_cast<size_t>(std::max(1, params.threads)) || c_first_.size() != p.size() + 1 ||
       scratch_.empty() || scratch_[0].wall_force.size() != walls.size())
     plan();
-  force_sweep();
+  choose_touch_test();
+  if (touch_probe_ > 0) {
+    const auto t0 = std::chrono::steady_clock::now();
+    force_sweep();
+    touch_probe_s_[touch_branch_] += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    if (++touch_probe_ > kTouchProbeSteps) {
+      touch_branch_ = touch_probe_s_[1] < touch_probe_s_[0];
+      touch_probe_ = -1;
+    }
+  } else {
+    force_sweep();
+    if (touch_probe_ == 0) touch_probe_ = 1;
+  }
+  touch_branch_steps_ += touch_branch_;
   time_s += dt_s;
   ++step_index;
+}
+
+void World::choose_touch_test() {
+  if (params.touch_test != TouchTest::kAuto) {
+    touch_branch_ = params.touch_test == TouchTest::kBranch;
+    touch_probe_ = -1;
+    return;
+  }
+  if (touch_probe_ < 0 && step_index >= touch_next_probe_) {
+    // Step 0 of the probe is untimed (it follows a plan or a rebuild more often than not).
+    touch_probe_ = 0;
+    touch_probe_s_[0] = touch_probe_s_[1] = 0.0;
+    touch_next_probe_ = step_index + kTouchRetuneSteps;
+  }
+  if (touch_probe_ >= 0) {
+    // Timed steps 1..kTouchProbeSteps: compact, branch, branch, compact, compact, branch, ...
+    const int q = std::max(touch_probe_, 1) - 1;
+    touch_branch_ = ((q + 1) >> 1) & 1;
+  }
 }
 
 void World::run(long long n_steps, long long every, const std::function<void()>& observe) {

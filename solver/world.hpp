@@ -76,6 +76,8 @@ struct WallContactList {
   size_t size() const { return wall.size(); }
 };
 
+enum class TouchTest : uint8_t { kAuto = 0, kCompact = 1, kBranch = 2 };
+
 struct WorldParams {
   Vec3 gravity = Vec3(0.0, 0.0, -9.81);
   double local_damping = 0.7;
@@ -91,6 +93,12 @@ struct WorldParams {
   double dashpot_normal_pp_n_s_m = 0.0;
   double dashpot_normal_pw_n_s_m = 0.0;
   int threads = 1;  // partitions of the force/integration sweep (results depend on it, bit for bit)
+  // How the sweep finds the touching candidate pairs. Both forms fill the contact batches with
+  // the same pairs in the same order, so results never depend on the choice (tested); only speed
+  // does: the branch-free compaction never mispredicts (random packings), the branch skips the
+  // stores of separated pairs and wins where the touching pattern repeats (ordered lattices).
+  // Auto times both now and then and keeps the faster.
+  TouchTest touch_test = TouchTest::kAuto;
 };
 
 struct Energy {
@@ -181,6 +189,9 @@ class World {
 
   const PairProps& props(uint16_t a, uint16_t b) const { return pair_props_[a * n_materials_ + b]; }
   long long n_rebuilds() const { return n_rebuilds_; }
+  // Steps whose sweep used the branching touch test (params.touch_test; the rest used the
+  // branch-free compaction).
+  long long touch_branch_steps() const { return touch_branch_steps_; }
 
  private:
   // One step's forces and integration is a sweep over the particles in index order: the pair list
@@ -192,6 +203,11 @@ class World {
   static constexpr int32_t kBlock = 64;             // particles per block of the sweep
   static constexpr size_t kParallelMin = 1024;      // fewer particles: partitions run in turn
   static constexpr long long kRebalanceSteps = 250; // re-balance the partitions this often
+  // The automatic touch test: every kTouchRetuneSteps steps, one untimed step and then
+  // kTouchProbeSteps timed ones in the order compact, branch, branch, compact, ... (drifts of the
+  // machine's speed cancel); the faster form runs until the next probe.
+  static constexpr long long kTouchRetuneSteps = 250;
+  static constexpr int kTouchProbeSteps = 8;
   struct PartitionPlan {
     int32_t begin = 0, end = 0;  // owned particles
     int32_t hi = -1;             // largest particle index written (>= end - 1)
@@ -216,6 +232,7 @@ class World {
   // their loads added to the particles as the contact pairs' are.
   void bond_block(int t, int32_t i0, int32_t i1);
   void force_sweep();
+  void choose_touch_test();
   void plan();
   void plan_walls();
   void rebuild_wall_candidates();
@@ -232,6 +249,11 @@ class World {
   double max_disp2_ = 0.0;             // max squared displacement since the last build
   bool need_rebuild_ = true;
   long long n_rebuilds_ = 0;
+  bool touch_branch_ = false;         // this step's touch test (see WorldParams::touch_test)
+  int touch_probe_ = -1;              // position in the timing probe, -1 outside it
+  long long touch_next_probe_ = 0;    // step_index at which the next probe starts
+  double touch_probe_s_[2] = {0.0, 0.0};  // the probe's sweep time with each form
+  long long touch_branch_steps_ = 0;
   int rebuilds_since_sort_ = 0;
   std::vector<PairProps> pair_props_;
   size_t n_materials_ = 0;

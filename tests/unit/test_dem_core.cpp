@@ -374,6 +374,37 @@ TEST_CASE("determinism: same config, seed and thread count give a bit-identical 
   CHECK(c.state_hash() != d.state_hash());  // the hash does see the seed
 }
 
+TEST_CASE("the sweep's two touch tests and the timed choice between them give the same state bit for bit",
+          "[core][determinism]") {
+  // The branch-free compaction and the branch fill the contact batches with the same pairs in the
+  // same order; the automatic mode switches between them on timings, which must never show in a
+  // result. The particles are stirred (random velocities up to 0.5 m/s) so that in 1200 steps
+  // contacts form, slide and break, and the automatic mode probes five times.
+  auto stirred = [](int threads) {
+    World w = small_sample(threads, 21);
+    Rng rng(3);
+    for (auto& v : w.p.vel) v = Vec3(rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5));
+    return w;
+  };
+  for (int threads : {1, 2}) {
+    World compact = stirred(threads), branch = stirred(threads), automatic = stirred(threads);
+    compact.params.touch_test = TouchTest::kCompact;
+    branch.params.touch_test = TouchTest::kBranch;
+    automatic.params.touch_test = TouchTest::kAuto;
+    compact.run(1200);
+    branch.run(1200);
+    automatic.run(1200);
+    CHECK(compact.touch_branch_steps() == 0);
+    CHECK(branch.touch_branch_steps() == 1200);
+    // Each probe runs the branch on half of its eight timed steps.
+    CHECK(automatic.touch_branch_steps() >= 4 * 5);
+    CHECK(automatic.touch_branch_steps() < 1200);
+    CHECK(compact.contacts.size() > 0);
+    CHECK(branch.state_hash() == compact.state_hash());
+    CHECK(automatic.state_hash() == compact.state_hash());
+  }
+}
+
 TEST_CASE("restart: run(2N) equals run(N) + save + load + run(N) bit for bit", "[core][checkpoint]") {
   World straight = small_sample(1, 5);
   straight.run(4000);
