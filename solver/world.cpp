@@ -856,7 +856,8 @@ void World::choose_touch_test() {
     return;
   }
   if (touch_probe_ < 0 && step_index >= touch_next_probe_) {
-    // Step 0 of the probe is untimed (it follows a plan or a rebuild more often than not).
+    // Step 0 of the probe is untimed: after a checkpoint load, a setup or a long pause its caches
+    // are cold, which would bias the form it timed.
     touch_probe_ = 0;
     touch_probe_s_[0] = touch_probe_s_[1] = 0.0;
     touch_next_probe_ = step_index + kTouchRetuneSteps;
