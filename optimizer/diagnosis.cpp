@@ -41,7 +41,7 @@ DiagnosisSpec diagnosis_spec_from_scenario(const Scenario& s) {
   if (!o.is_object()) throw ConfigError("diagnosis", "must be an object");
   static const std::set<std::string> known = {"effects", "confirm", "confirm_max_evals", "alpha", "z_flag", "blocks",
                                               "bic_margin", "cv_margin", "class_bic_window", "field_rho",
-                                              "confirm_fresh", "fresh_bic_margin"};
+                                              "confirm_fresh", "fresh_bic_margin", "screen_on_replicates"};
   for (auto it = o.begin(); it != o.end(); ++it)
     if (!known.count(it.key())) throw ConfigError("diagnosis." + it.key(), "unknown key");
   if (o.contains("effects")) {
@@ -71,6 +71,11 @@ DiagnosisSpec diagnosis_spec_from_scenario(const Scenario& s) {
     d.confirm_fresh = o["confirm_fresh"].get<bool>();
   }
   d.fresh_bic_margin = number_in(o, "fresh_bic_margin", d.fresh_bic_margin, 0, 100);
+  if (o.contains("screen_on_replicates")) {
+    if (!o["screen_on_replicates"].is_boolean())
+      throw ConfigError("diagnosis.screen_on_replicates", "must be true or false");
+    d.screen_on_replicates = o["screen_on_replicates"].get<bool>();
+  }
   return d;
 }
 
@@ -78,7 +83,8 @@ json diagnosis_spec_to_json(const DiagnosisSpec& d) {
   return {{"effects", d.effects},       {"confirm", d.confirm}, {"confirm_max_evals", d.confirm_max_evals},
           {"alpha", d.alpha},           {"z_flag", d.z_flag},   {"blocks", d.blocks},
           {"bic_margin", d.bic_margin}, {"cv_margin", d.cv_margin}, {"class_bic_window", d.class_bic_window},
-          {"field_rho", d.field_rho},   {"confirm_fresh", d.confirm_fresh}, {"fresh_bic_margin", d.fresh_bic_margin}};
+          {"field_rho", d.field_rho},   {"confirm_fresh", d.confirm_fresh}, {"fresh_bic_margin", d.fresh_bic_margin},
+          {"screen_on_replicates", d.screen_on_replicates}};
 }
 
 Scenario diagnosis_scenario_from_json(const json& j) {
@@ -561,11 +567,23 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
     return p;
   };
   Scenario placed = place(layer_top - 0.5 * dz, layer_bottom + 0.5 * dz);
+  // The packings of the screening's finite differences (screen_on_replicates: the replicates'
+  // too). The calibrated profile on them is the reference: the same parameters on the same
+  // packings give the same profile, so it is not simulated again (the calibration packings' mean
+  // and the replicates, weighted by their counts).
+  std::vector<long long> screen_seeds = base_spec.seeds;
+  std::vector<double> sim_best = sim0;
+  if (dspec.screen_on_replicates && !reps.empty()) {
+    screen_seeds.insert(screen_seeds.end(), base_spec.replicate_seeds.begin(), base_spec.replicate_seeds.end());
+    const double S = static_cast<double>(base_spec.seeds.size()), total = S + static_cast<double>(reps.size());
+    for (size_t k = 0; k < n; ++k) {
+      double sum = S * sim0[k];
+      for (const auto& rep : reps) sum += rep[k];
+      sim_best[k] = sum / total;
+    }
+  }
   CalibrationEvaluator base_eval(s, base_spec, data, cache, callbacks.simulate, nullptr, ctx.cancel);
-  base_eval.prepare(base_spec.seeds);
-  // The calibrated profile itself is the finite differences' reference: the same parameters on
-  // the same packings give the same profile, so it is not simulated again.
-  const std::vector<double>& sim_best = sim0;
+  base_eval.prepare(screen_seeds);
   Eigen::MatrixXd jb(static_cast<Eigen::Index>(n), static_cast<Eigen::Index>(p_base));
   for (int j = 0; j < p_base; ++j) {
     const ParameterSpec& p = base_spec.parameters[static_cast<size_t>(j)];
@@ -573,7 +591,7 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
     const double du = u0 > 0.9 ? -0.05 : 0.05;
     std::vector<double> v = best_values;
     v[static_cast<size_t>(j)] = to_value(p, u0 + du);
-    const EvaluationResult e = base_eval.evaluate(v, base_spec.seeds);
+    const EvaluationResult e = base_eval.evaluate(v, screen_seeds);
     for (size_t k = 0; k < n; ++k) jb(static_cast<Eigen::Index>(k), j) = (e.profile.ci_mpa[k] - sim_best[k]) / du;
   }
   const double cv0 = held_out_error(r, jb, nullptr, 0, 0, sigma, dspec.blocks);
@@ -595,10 +613,10 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
     // The effect's sensitivity column at one placement (only the layer has several) and step.
     auto column = [&](const Scenario& where, double by) {
       CalibrationEvaluator ev(where, one, data, cache, callbacks.simulate, nullptr, ctx.cancel);
-      ev.prepare(base_spec.seeds);
+      ev.prepare(screen_seeds);
       std::vector<double> v = best_values;
       v.push_back(mp.off + by);
-      const EvaluationResult on = ev.evaluate(v, base_spec.seeds);
+      const EvaluationResult on = ev.evaluate(v, screen_seeds);
       Eigen::VectorXd je(static_cast<Eigen::Index>(n));
       for (size_t k = 0; k < n; ++k) je(static_cast<Eigen::Index>(k)) = (on.profile.ci_mpa[k] - sim_best[k]) / by;
       return je;

@@ -46,6 +46,11 @@ struct DiagnosisSpec {
   // the packings' noise: a refit can win by luck on the packings it was fitted on.
   bool confirm_fresh = true;
   double fresh_bic_margin = 2.0;     // "positive" evidence on the BIC scale
+  // The screening's finite differences (the base parameters' columns and each effect's) on the
+  // calibration packings and the replicate packings together, their profiles averaged, instead of
+  // on the calibration packings alone: R more runs per column, and on a chaotic DEM a column whose
+  // noise falls as 1 / sqrt(S + R) (the base's replicates are its reference, already run).
+  bool screen_on_replicates = false;
   // Lag-1 correlation of the field noise between neighbouring compared depths, assumed where
   // the data carry no probe series (a profile of mean, sd and n only). Where they do (an
   // Eijkelkamp export, synthetic probes) the probes' own pooled correlation is used instead,

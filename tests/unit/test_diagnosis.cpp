@@ -251,6 +251,7 @@ TEST_CASE("diagnosis spec errors name the field", "[diagnosis][config]") {
   CHECK(field_of_error({{"confrim", 2}}) == "diagnosis.confrim");
   CHECK(field_of_error({{"confirm_fresh", "yes"}}) == "diagnosis.confirm_fresh");
   CHECK(field_of_error({{"fresh_bic_margin", -1.0}}) == "diagnosis.fresh_bic_margin");
+  CHECK(field_of_error({{"screen_on_replicates", 1}}) == "diagnosis.screen_on_replicates");
   CHECK(field_of_error({{"effects", {"strength_gradient"}}, {"confirm", 1}}) == "(accepted)");
   Scenario s = diagnosis_case();
   json cal = s.extra["calibration"];
@@ -549,4 +550,44 @@ TEST_CASE("a refit that wins only on the packings it was fitted on is not named:
   CHECK(c["fresh"]["stays_ahead"] == false);
   CHECK(c["counts"] == false);
   CHECK(report["verdict"]["kind"] == "none");
+}
+
+TEST_CASE("screening on the replicate packings too: a packing's own pattern cancels from every column",
+          "[diagnosis][screen]") {
+  // Each packing adds its own fixed pattern to the profile (up to 0.05 MPa), whatever the
+  // parameters: a column is a difference of profiles on the same packings, so the pattern must
+  // cancel whether the columns use the calibration packing alone or the replicates' too, which
+  // holds only if the reference is the calibrated profile averaged over the same packings with the
+  // same weights. The screening's fits then agree to rounding, and the layer is still named.
+  const SimulateFn clean = surrogate();
+  const SimulateFn patterned = [clean](const Scenario& sc, const std::vector<double>& depths, std::atomic<bool>* cancel) {
+    SimulatedProfile out = clean(sc, depths, cancel);
+    for (size_t k = 0; k < out.ci_mpa.size(); ++k) {
+      const double own = 0.05 * std::sin(1.3 * static_cast<double>(sc.seed) + 90.0 * depths[k]);
+      out.ci_mpa[k] += own;
+      if (k < out.trend_mpa.size()) out.trend_mpa[k] += own;
+    }
+    return out;
+  };
+  const MeasuredProfile field =
+      field_of("compacted_layer", {{"top_depth_m", 0.06}, {"thickness_m", 0.04}, {"factor", 3.0}, {"edge_m", 0.005}});
+  const json alone = run_diagnosis(diagnosis_case(), field, RunContext{}, {patterned, {}});
+  const json spec{{"screen_on_replicates", true}};
+  const json together = run_diagnosis(diagnosis_case(spec), field, RunContext{}, {patterned, {}});
+  INFO(together.dump(1));
+  CHECK(alone["spec"]["screen_on_replicates"] == false);  // the default
+  CHECK(together["spec"]["screen_on_replicates"] == true);
+  REQUIRE(alone["candidates"].size() == together["candidates"].size());
+  for (size_t c = 0; c < alone["candidates"].size(); ++c) {
+    const json& a = alone["candidates"][c]["screen"];
+    const json& b = together["candidates"][c]["screen"];
+    INFO(alone["candidates"][c]["effect"]);
+    CHECK(b["q_linear"].get<double>() == Approx(a["q_linear"].get<double>()).epsilon(1e-6));
+    // (A scaling effect that the base strength reproduces exactly has no unique coefficient.)
+    if (alone["candidates"][c]["absorbed_by_base"] == false)
+      CHECK(b["value"].get<double>() == Approx(a["value"].get<double>()).epsilon(1e-6).margin(1e-9));
+    CHECK(b["base_r2"].get<double>() == Approx(a["base_r2"].get<double>()).epsilon(1e-6).margin(1e-9));
+  }
+  CHECK(together["verdict"]["kind"] == "effect");
+  CHECK(together["verdict"]["effect"] == "compacted_layer");
 }
