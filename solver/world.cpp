@@ -831,42 +831,42 @@ void World::step() {
       parts_.size() != static_cast<size_t>(std::max(1, params.threads)) || c_first_.size() != p.size() + 1 ||
       scratch_.empty() || scratch_[0].wall_force.size() != walls.size())
     plan();
-  choose_touch_test();
-  if (touch_probe_ > 0) {
+  const bool timed = choose_touch_test();
+  touch_branch_steps_ += touch_branch_;
+  if (timed) {
     const auto t0 = std::chrono::steady_clock::now();
     force_sweep();
     touch_probe_s_[touch_branch_] += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    if (++touch_probe_ > kTouchProbeSteps) {
+    if (++touch_probe_ == kTouchProbeSteps) {
       touch_branch_ = touch_probe_s_[1] < touch_probe_s_[0];
       touch_probe_ = -1;
     }
   } else {
     force_sweep();
-    if (touch_probe_ == 0) touch_probe_ = 1;
   }
-  touch_branch_steps_ += touch_branch_;
   time_s += dt_s;
   ++step_index;
 }
 
-void World::choose_touch_test() {
+bool World::choose_touch_test() {
   if (params.touch_test != TouchTest::kAuto) {
     touch_branch_ = params.touch_test == TouchTest::kBranch;
     touch_probe_ = -1;
-    return;
+    return false;
   }
-  if (touch_probe_ < 0 && step_index >= touch_next_probe_) {
-    // Step 0 of the probe is untimed: after a checkpoint load, a setup or a long pause its caches
-    // are cold, which would bias the form it timed.
+  if (touch_probe_ < 0) {
+    if (step_index < touch_next_probe_) return false;
+    // The probe's first step is untimed: after a checkpoint load, a setup or a long pause its
+    // caches are cold, which would bias the form it timed.
     touch_probe_ = 0;
     touch_probe_s_[0] = touch_probe_s_[1] = 0.0;
     touch_next_probe_ = step_index + kTouchRetuneSteps;
+    touch_branch_ = false;
+    return false;
   }
-  if (touch_probe_ >= 0) {
-    // Timed steps 1..kTouchProbeSteps: compact, branch, branch, compact, compact, branch, ...
-    const int q = std::max(touch_probe_, 1) - 1;
-    touch_branch_ = ((q + 1) >> 1) & 1;
-  }
+  // Timed steps touch_probe_ = 0 .. kTouchProbeSteps - 1: compact, branch, branch, compact, compact, ...
+  touch_branch_ = ((touch_probe_ + 1) >> 1) & 1;
+  return true;
 }
 
 void World::run(long long n_steps, long long every, const std::function<void()>& observe) {

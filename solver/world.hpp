@@ -232,7 +232,7 @@ class World {
   // their loads added to the particles as the contact pairs' are.
   void bond_block(int t, int32_t i0, int32_t i1);
   void force_sweep();
-  void choose_touch_test();
+  bool choose_touch_test();  // this step's touch test; true when the probe times its sweep
   void plan();
   void plan_walls();
   void rebuild_wall_candidates();
@@ -250,7 +250,7 @@ class World {
   bool need_rebuild_ = true;
   long long n_rebuilds_ = 0;
   bool touch_branch_ = false;         // this step's touch test (see WorldParams::touch_test)
-  int touch_probe_ = -1;              // position in the timing probe, -1 outside it
+  int touch_probe_ = -1;              // timed steps of the probe done so far, -1 outside it
   long long touch_next_probe_ = 0;    // step_index at which the next probe starts
   double touch_probe_s_[2] = {0.0, 0.0};  // the probe's sweep time with each form
   long long touch_branch_steps_ = 0;

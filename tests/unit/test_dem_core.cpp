@@ -399,6 +399,11 @@ TEST_CASE("the sweep's two touch tests and the timed choice between them give th
     // Each probe runs the branch on half of its eight timed steps.
     CHECK(automatic.touch_branch_steps() >= 4 * 5);
     CHECK(automatic.touch_branch_steps() < 1200);
+    // One probe alone (an untimed step, then eight timed ones, half of them on the branch):
+    // exactly four branch steps, whichever form won.
+    World probe = stirred(threads);
+    probe.run(9);
+    CHECK(probe.touch_branch_steps() == 4);
     CHECK(compact.contacts.size() > 0);
     CHECK(branch.state_hash() == compact.state_hash());
     CHECK(automatic.state_hash() == compact.state_hash());
