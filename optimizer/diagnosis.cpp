@@ -475,6 +475,11 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
   for (const auto& run : base["replicates"]["runs"]) reps.push_back(doubles_of(run["profile"]["ci_mpa"]));
   // A few replicates estimate each depth's spread poorly: pooled over the depths as well.
   const SimulatedSpread spread = simulated_spread(reps, n);
+  // The calibrated model's mean over the replicate packings: the screening's reference on them
+  // (screen_on_replicates) and the base's side of the fresh-packing check.
+  std::vector<double> replicate_mean_mpa(n, 0.0);
+  for (const auto& rep : reps)
+    for (size_t k = 0; k < n; ++k) replicate_mean_mpa[k] += rep[k] / static_cast<double>(reps.size());
   // A few probes' sd is a poor estimate where readings are few or clipped at zero (shallow
   // depths): it is floored at the objective's sd_floor_mpa before it becomes a standard error.
   const double sd_floor = base_spec.objective.sd_floor_mpa;
@@ -575,12 +580,8 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
   std::vector<double> sim_best = sim0;
   if (dspec.screen_on_replicates && !reps.empty()) {
     screen_seeds.insert(screen_seeds.end(), base_spec.replicate_seeds.begin(), base_spec.replicate_seeds.end());
-    const double S = static_cast<double>(base_spec.seeds.size()), total = S + static_cast<double>(reps.size());
-    for (size_t k = 0; k < n; ++k) {
-      double sum = S * sim0[k];
-      for (const auto& rep : reps) sum += rep[k];
-      sim_best[k] = sum / total;
-    }
+    const double S = static_cast<double>(base_spec.seeds.size()), R = static_cast<double>(reps.size());
+    for (size_t k = 0; k < n; ++k) sim_best[k] = (S * sim0[k] + R * replicate_mean_mpa[k]) / (S + R);
   }
   CalibrationEvaluator base_eval(s, base_spec, data, cache, callbacks.simulate, nullptr, ctx.cancel);
   base_eval.prepare(screen_seeds);
@@ -682,10 +683,7 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
   // The base's side of the confirmation on fresh packings (step 6): its replicates, scored once as
   // their mean, which has the spread of R packings.
   const ResidualNoise fresh_noise = noise_of_mean(reps.size());
-  std::vector<double> base_fresh_mpa(n, 0.0);
-  for (const auto& rep : reps)
-    for (size_t k = 0; k < n; ++k) base_fresh_mpa[k] += rep[k] / static_cast<double>(reps.size());
-  const double q_base_fresh = misfit_q(base_fresh_mpa, fresh_noise);
+  const double q_base_fresh = misfit_q(replicate_mean_mpa, fresh_noise);
 
   // 4. Full recalibration of the most promising candidates: base and effect together.
   std::vector<size_t> order(screened.size());
