@@ -182,4 +182,9 @@ TEST_CASE("conedem bench penetrate times a part of the push on a bonded model", 
   CHECK(b["peak_rss_mb"].get<double>() > 0);
   CHECK(run_cli("bench penetrate --steps -1", dir + "/bad.txt") == 2);
   CHECK(read_text_file(dir + "/bad.txt").find("--steps") != std::string::npos);
+  // The touch test can be forced; an unknown form is refused naming the flag.
+  REQUIRE(run_cli("bench settle --n 200 --steps 5 --json --touch-test branch", dir + "/branch.txt") == 0);
+  CHECK(json::parse(read_text_file(dir + "/branch.txt"))["touch_branch_fraction"].get<double>() == 1.0);
+  CHECK(run_cli("bench settle --n 200 --steps 5 --touch-test fast", dir + "/bad_touch.txt") == 2);
+  CHECK(read_text_file(dir + "/bad_touch.txt").find("--touch-test") != std::string::npos);
 }
