@@ -41,7 +41,8 @@ DiagnosisSpec diagnosis_spec_from_scenario(const Scenario& s) {
   if (!o.is_object()) throw ConfigError("diagnosis", "must be an object");
   static const std::set<std::string> known = {"effects", "confirm", "confirm_max_evals", "alpha", "z_flag", "blocks",
                                               "bic_margin", "cv_margin", "class_bic_window", "field_rho",
-                                              "confirm_fresh", "fresh_bic_margin", "screen_on_replicates"};
+                                              "confirm_fresh", "fresh_bic_margin", "screen_on_replicates",
+                                              "held_out_on_refit"};
   for (auto it = o.begin(); it != o.end(); ++it)
     if (!known.count(it.key())) throw ConfigError("diagnosis." + it.key(), "unknown key");
   if (o.contains("effects")) {
@@ -76,6 +77,10 @@ DiagnosisSpec diagnosis_spec_from_scenario(const Scenario& s) {
       throw ConfigError("diagnosis.screen_on_replicates", "must be true or false");
     d.screen_on_replicates = o["screen_on_replicates"].get<bool>();
   }
+  if (o.contains("held_out_on_refit")) {
+    if (!o["held_out_on_refit"].is_boolean()) throw ConfigError("diagnosis.held_out_on_refit", "must be true or false");
+    d.held_out_on_refit = o["held_out_on_refit"].get<bool>();
+  }
   return d;
 }
 
@@ -84,7 +89,7 @@ json diagnosis_spec_to_json(const DiagnosisSpec& d) {
           {"alpha", d.alpha},           {"z_flag", d.z_flag},   {"blocks", d.blocks},
           {"bic_margin", d.bic_margin}, {"cv_margin", d.cv_margin}, {"class_bic_window", d.class_bic_window},
           {"field_rho", d.field_rho},   {"confirm_fresh", d.confirm_fresh}, {"fresh_bic_margin", d.fresh_bic_margin},
-          {"screen_on_replicates", d.screen_on_replicates}};
+          {"screen_on_replicates", d.screen_on_replicates}, {"held_out_on_refit", d.held_out_on_refit}};
 }
 
 Scenario diagnosis_scenario_from_json(const json& j) {
@@ -766,9 +771,34 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
     cand["shrink_pct"] = 100.0 * (1.0 - rms1 / rms0);
     const double above_noise = gap.q_white - gap.dof;
     cand["explained_fraction"] = above_noise > 0 ? std::clamp((gap.q_white - q1) / above_noise, 0.0, 1.0) : 0.0;
-    cand["held_out_error"] = cand["screen"]["held_out_error"];
+    double cv = cand["screen"]["held_out_error"].get<double>();
+    cand["held_out_column"] = "screen";
+    if (dspec.held_out_on_refit) {
+      // The secant column: the refitted point against itself with the effect off (the off value
+      // nests the base; the tool interface's adhesion goes with it), on the refit's packings.
+      // Its coefficient is the fraction of the refit's effect, 0 to 2 (the column is one
+      // non-linear step: beyond twice it says nothing).
+      cand["held_out_column"] = "refit";
+      const double fitted_strength = fitted[e + "." + mp.key].get<double>() - mp.off;
+      Eigen::VectorXd je = Eigen::VectorXd::Zero(static_cast<Eigen::Index>(n));
+      if (!cand["fit_is_base"].get<bool>() && fitted_strength != 0.0) {
+        std::vector<double> v_off;
+        for (const auto& p : full.parameters) {
+          double x = fitted[p.id].get<double>();
+          if (p.id == e + "." + mp.key) x = mp.off;
+          if (p.id == "tool_interface.adhesion_kpa") x = 0.0;
+          v_off.push_back(x);
+        }
+        CalibrationEvaluator off_eval(sc, full, data, cache, callbacks.simulate, nullptr, ctx.cancel);
+        off_eval.prepare(base_spec.seeds);
+        log("held-out column: base + " + e + " with the effect off");
+        const EvaluationResult off = off_eval.evaluate(v_off, base_spec.seeds);
+        for (size_t k = 0; k < n; ++k) je(static_cast<Eigen::Index>(k)) = sim1[k] - off.profile.ci_mpa[k];
+      }
+      cv = je.squaredNorm() > 0.0 ? held_out_error(r, jb, &je, 0.0, 2.0, sigma, dspec.blocks) : cv0;
+    }
+    cand["held_out_error"] = cv;
     cand["held_out_error_base"] = cv0;
-    const double cv = cand["screen"]["held_out_error"].get<double>();
     cand["counts"] = gap.significant && bic < bic0 - dspec.bic_margin && std::isfinite(cv) && std::isfinite(cv0) &&
                      cv < (1.0 - dspec.cv_margin) * cv0;
     cand["fresh"] = nullptr;

@@ -51,6 +51,12 @@ struct DiagnosisSpec {
   // on the calibration packings alone: R more runs per column, and on a chaotic DEM a column whose
   // noise falls as 1 / sqrt(S + R) (the base's replicates are its reference, already run).
   bool screen_on_replicates = false;
+  // A confirmed candidate's held-out blocks on its refit's own effect column (the secant): the
+  // profile of its refitted point less that point with the effect switched off, one more run on
+  // the calibration packings, instead of the screening's finite-difference column at the base
+  // point (the tangent). Where the effect acts non-linearly (a large rolling resistance) the
+  // tangent misstates its shape, and the held-out blocks then judge a shape the refit never had.
+  bool held_out_on_refit = false;
   // Lag-1 correlation of the field noise between neighbouring compared depths, assumed where
   // the data carry no probe series (a profile of mean, sd and n only). Where they do (an
   // Eijkelkamp export, synthetic probes) the probes' own pooled correlation is used instead,

@@ -252,6 +252,7 @@ TEST_CASE("diagnosis spec errors name the field", "[diagnosis][config]") {
   CHECK(field_of_error({{"confirm_fresh", "yes"}}) == "diagnosis.confirm_fresh");
   CHECK(field_of_error({{"fresh_bic_margin", -1.0}}) == "diagnosis.fresh_bic_margin");
   CHECK(field_of_error({{"screen_on_replicates", 1}}) == "diagnosis.screen_on_replicates");
+  CHECK(field_of_error({{"held_out_on_refit", "on"}}) == "diagnosis.held_out_on_refit");
   CHECK(field_of_error({{"effects", {"strength_gradient"}}, {"confirm", 1}}) == "(accepted)");
   Scenario s = diagnosis_case();
   json cal = s.extra["calibration"];
@@ -590,4 +591,48 @@ TEST_CASE("screening on the replicate packings too: a packing's own pattern canc
   }
   CHECK(together["verdict"]["kind"] == "effect");
   CHECK(together["verdict"]["effect"] == "compacted_layer");
+}
+
+TEST_CASE("held-out blocks on the refit's own column agree with the screening's where the effect is linear",
+          "[diagnosis][held_out]") {
+  // The surrogate's strength gradient adds 20 g z^2 MPa whatever the base parameters: its
+  // screening column (a finite difference at the base point) and the refit's secant column (the
+  // refitted point less itself with g = 0) are the same shape, scaled by the fitted g. The held-out
+  // fits then agree up to their coefficient grids. A secant built with the wrong sign (its
+  // coefficient is bounded to [0, 2]) or not with the effect off would not.
+  const MeasuredProfile field = field_of("strength_gradient", {{"per_m", 20.0}});
+  const json spec{{"effects", {"strength_gradient", "rolling_resistance"}}, {"confirm", 1}};
+  json on_refit = spec;
+  on_refit["held_out_on_refit"] = true;
+  const json tangent = run_diagnosis(diagnosis_case(spec), field, RunContext{}, {surrogate(), {}});
+  const json secant = run_diagnosis(diagnosis_case(on_refit), field, RunContext{}, {surrogate(), {}});
+  INFO(secant.dump(1));
+  CHECK(tangent["spec"]["held_out_on_refit"] == false);  // the default
+  CHECK(secant["spec"]["held_out_on_refit"] == true);
+  auto confirmed = [](const json& report) {
+    for (const json& c : report["candidates"])
+      if (c["confirmed"] == true) return c;
+    return json();
+  };
+  const json a = confirmed(tangent), b = confirmed(secant);
+  REQUIRE(a.is_object());
+  REQUIRE(b.is_object());
+  CHECK(a["effect"] == "strength_gradient");
+  CHECK(b["effect"] == "strength_gradient");
+  CHECK(a["held_out_column"] == "screen");
+  CHECK(b["held_out_column"] == "refit");
+  CHECK(a["fit_is_base"] == false);
+  CHECK(b["params"] == a["params"]);  // the refit itself is the same
+  const double cv_base = a["held_out_error_base"].get<double>();
+  CHECK(b["held_out_error_base"].get<double>() == cv_base);
+  // The effect explains the gap (a 9 MPa gradient at the bottom on a 0.0125 MPa noise): both
+  // columns predict the held-out blocks by orders of magnitude better than the base. What is left
+  // is the coefficient grids' step (the screening's spans the whole range, the secant's twice the
+  // fitted g), so the two errors agree only to within a factor of two.
+  CHECK(a["held_out_error"].get<double>() < 1e-3 * cv_base);
+  CHECK(b["held_out_error"].get<double>() < 1e-3 * cv_base);
+  CHECK(b["held_out_error"].get<double>() < 2.0 * a["held_out_error"].get<double>());
+  CHECK(a["held_out_error"].get<double>() < 2.0 * b["held_out_error"].get<double>());
+  CHECK(secant["verdict"]["kind"] == "effect");
+  CHECK(secant["verdict"]["effect"] == "strength_gradient");
 }
