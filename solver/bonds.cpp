@@ -6,6 +6,7 @@
 
 #include "solver/world.hpp"
 #include "solver/force_sink.hpp"
+#include "solver/gather.hpp"
 #include "solver/tangent_plane.hpp"
 
 namespace conedem {
@@ -206,8 +207,8 @@ CONEDEM_BOND_LAW_CLONES void bond_law(BondBatch& b, int m, double dt, double bet
 namespace {
 
 // Lanes [0, m) of the batch from their bonds (b.bond): the two particles' kinematics, the bonds'
-// properties and their stored forces and moments. One loop per source array, so that the
-// scattered loads of many lanes are in flight at once rather than one lane's chain of them.
+// properties and their stored forces and moments. One loop per source array, the Vec3 arrays by
+// transposing gathers (solver/gather.hpp): the pass is bound by its count of memory operations.
 inline void gather_bonds(BondBatch& b, int m, const BondList& bl, const ParticleStore& p) {
   const Vec3* const pos = p.pos.data();
   const Vec3* const vel = p.vel.data();
@@ -218,24 +219,15 @@ inline void gather_bonds(BondBatch& b, int m, const BondList& bl, const Particle
     b.pi[q] = bl.i[k];
     b.pj[q] = bl.j[k];
   }
+  gather_rows3_diff(pos->data(), b.pi, b.pj, m, b.dx, b.dy, b.dz);
   for (int q = 0; q < m; ++q) {
-    const int32_t i = b.pi[q], j = b.pj[q];
-    b.dx[q] = pos[j].x() - pos[i].x();
-    b.dy[q] = pos[j].y() - pos[i].y();
-    b.dz[q] = pos[j].z() - pos[i].z();
-    b.ri[q] = radius[i];
-    b.rj[q] = radius[j];
+    b.ri[q] = radius[b.pi[q]];
+    b.rj[q] = radius[b.pj[q]];
   }
-  for (int q = 0; q < m; ++q) {
-    const int32_t i = b.pi[q], j = b.pj[q];
-    b.vix[q] = vel[i].x(), b.viy[q] = vel[i].y(), b.viz[q] = vel[i].z();
-    b.vjx[q] = vel[j].x(), b.vjy[q] = vel[j].y(), b.vjz[q] = vel[j].z();
-  }
-  for (int q = 0; q < m; ++q) {
-    const int32_t i = b.pi[q], j = b.pj[q];
-    b.wix[q] = angvel[i].x(), b.wiy[q] = angvel[i].y(), b.wiz[q] = angvel[i].z();
-    b.wjx[q] = angvel[j].x(), b.wjy[q] = angvel[j].y(), b.wjz[q] = angvel[j].z();
-  }
+  gather_rows3(vel->data(), b.pi, m, b.vix, b.viy, b.viz);
+  gather_rows3(vel->data(), b.pj, m, b.vjx, b.vjy, b.vjz);
+  gather_rows3(angvel->data(), b.pi, m, b.wix, b.wiy, b.wiz);
+  gather_rows3(angvel->data(), b.pj, m, b.wjx, b.wjy, b.wjz);
   for (int q = 0; q < m; ++q) {
     const size_t k = static_cast<size_t>(b.bond[q]);
     b.rb[q] = bl.radius[k];
@@ -247,10 +239,10 @@ inline void gather_bonds(BondBatch& b, int m, const BondList& bl, const Particle
     b.tau_c[q] = pr.shear_strength_pa * scale;
     b.tan_phi[q] = pr.tan_friction;
     b.fn[q] = bl.fn[k];
-    b.fsx[q] = bl.fs[k].x(), b.fsy[q] = bl.fs[k].y(), b.fsz[q] = bl.fs[k].z();
     b.mt[q] = bl.mt[k];
-    b.mbx[q] = bl.mb[k].x(), b.mby[q] = bl.mb[k].y(), b.mbz[q] = bl.mb[k].z();
   }
+  gather_rows3(bl.fs.data()->data(), b.bond, m, b.fsx, b.fsy, b.fsz);
+  gather_rows3(bl.mb.data()->data(), b.bond, m, b.mbx, b.mby, b.mbz);
 }
 
 // The law's outcome for lane q back into bond k: broken for good, or its new forces and moments.

@@ -14,6 +14,7 @@
 #endif
 
 #include "solver/force_sink.hpp"
+#include "solver/gather.hpp"
 #include "solver/tangent_plane.hpp"
 
 namespace conedem {
@@ -421,14 +422,14 @@ void World::sweep_partition(int t) {
     auto contact_batch = [&](const int nq) {
       const int32_t* const bk = pb.pair;
       const int32_t* const bi = pb.first;
-      for (int q = 0; q < nq; ++q) {
-        const int32_t k = bk[q], i = bi[q], j = cj[k];
-        pb.vix[q] = vel[i].x(), pb.viy[q] = vel[i].y(), pb.viz[q] = vel[i].z();
-        pb.vjx[q] = vel[j].x(), pb.vjy[q] = vel[j].y(), pb.vjz[q] = vel[j].z();
-        pb.wix[q] = angvel[i].x(), pb.wiy[q] = angvel[i].y(), pb.wiz[q] = angvel[i].z();
-        pb.wjx[q] = angvel[j].x(), pb.wjy[q] = angvel[j].y(), pb.wjz[q] = angvel[j].z();
-        pb.sx[q] = shear[k].x(), pb.sy[q] = shear[k].y(), pb.sz[q] = shear[k].z();
-      }
+      int32_t* const bj = pb.second;
+      for (int q = 0; q < nq; ++q) bj[q] = cj[bk[q]];
+      // Transposing gathers (solver/gather.hpp): the batch is bound by its memory operations.
+      gather_rows3(vel->data(), bi, nq, pb.vix, pb.viy, pb.viz);
+      gather_rows3(vel->data(), bj, nq, pb.vjx, pb.vjy, pb.vjz);
+      gather_rows3(angvel->data(), bi, nq, pb.wix, pb.wiy, pb.wiz);
+      gather_rows3(angvel->data(), bj, nq, pb.wjx, pb.wjy, pb.wjz);
+      gather_rows3(shear->data(), bk, nq, pb.sx, pb.sy, pb.sz);
       if (!uniform_material_)
         for (int q = 0; q < nq; ++q) {
           const PairProps& pp = pair_props_[material[bi[q]] * n_materials_ + material[cj[bk[q]]]];

@@ -3,6 +3,7 @@
 #include <cmath>
 #include <sstream>
 
+#include "solver/gather.hpp"
 #include "solver/neighbor.hpp"
 #include "solver/sample.hpp"
 #include "solver/world.hpp"
@@ -483,4 +484,40 @@ TEST_CASE("auto time step counts every active spring", "[core][timestep]") {
   w.rebuild_neighbors();
   const double k_rot = 2 * 1e6 * r * r;
   CHECK(w.estimate_dt() == Approx(std::sqrt(std::min(m / 2e6, 0.4 * m * r * r / k_rot))));
+}
+
+TEST_CASE("the sweep's transposing gathers copy and subtract rows exactly, the array's last row and every tail length included",
+          "[core][gather]") {
+  // The transposed path loads four rows whole (a masked load that must not touch past the last
+  // row) and handles the m % 4 tail apart: every length 0..13 and indices that include the last
+  // row of the array, against the element-by-element copy.
+  const int n_rows = 1001;
+  std::vector<double> rows(3 * n_rows);
+  for (size_t k = 0; k < rows.size(); ++k) rows[k] = std::sin(0.37 * static_cast<double>(k)) * 1e3 + 1e-9 * k;
+  std::vector<int32_t> ia(13), ib(13);
+  for (int q = 0; q < 13; ++q) {
+    ia[q] = (q * 389 + 17) % n_rows;
+    ib[q] = q % 3 == 0 ? n_rows - 1 : (q * 611 + 5) % n_rows;
+  }
+  for (int m = 0; m <= 13; ++m) {
+    INFO("m = " << m);
+    std::vector<double> x(13, -1.0), y(13, -1.0), z(13, -1.0), dx(13, -1.0), dy(13, -1.0), dz(13, -1.0);
+    gather_rows3(rows.data(), ib.data(), m, x.data(), y.data(), z.data());
+    gather_rows3_diff(rows.data(), ia.data(), ib.data(), m, dx.data(), dy.data(), dz.data());
+    for (int q = 0; q < 13; ++q) {
+      const double* a = rows.data() + 3 * ia[q];
+      const double* b = rows.data() + 3 * ib[q];
+      if (q < m) {
+        CHECK(x[q] == b[0]);
+        CHECK(y[q] == b[1]);
+        CHECK(z[q] == b[2]);
+        CHECK(dx[q] == b[0] - a[0]);
+        CHECK(dy[q] == b[1] - a[1]);
+        CHECK(dz[q] == b[2] - a[2]);
+      } else {  // nothing written past m
+        CHECK(x[q] == -1.0);
+        CHECK(dz[q] == -1.0);
+      }
+    }
+  }
 }

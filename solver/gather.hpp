@@ -1,0 +1,19 @@
+#pragma once
+// Transposing gathers for the force sweep's batches: rows of three packed doubles (the x, y, z of
+// a Vec3 array) picked by index into three coordinate arrays. A scalar transposition costs two
+// memory operations per coordinate (a load and a store), and the sweep's batches are bound by
+// their count of memory operations, not by misses (docs/benchmarks.md, "The bond pass taken
+// apart"); where the processor has AVX2, four rows are loaded whole and transposed in registers.
+// Pure data movement (and, for the difference, the same subtraction): results are bit for bit
+// the scalar code's.
+#include <cstdint>
+
+namespace conedem {
+
+// x[q], y[q], z[q] = rows[3 idx[q] + 0, 1, 2] for q < m.
+void gather_rows3(const double* rows, const int32_t* idx, int m, double* x, double* y, double* z);
+// x[q], y[q], z[q] = rows[3 ib[q] + c] - rows[3 ia[q] + c] for q < m.
+void gather_rows3_diff(const double* rows, const int32_t* ia, const int32_t* ib, int m, double* x, double* y,
+                       double* z);
+
+}  // namespace conedem
