@@ -15,6 +15,7 @@
 
 #include "solver/force_sink.hpp"
 #include "solver/gather.hpp"
+#include "solver/rows_avx2.hpp"
 #include "solver/tangent_plane.hpp"
 
 namespace conedem {
@@ -128,6 +129,79 @@ CONEDEM_PAIR_LAW_CLONES void pair_law(PairBatch& b, int m, double dt) {
     b.tjz[q] = ajx * fy - ajy * fx;
   }
 }
+
+
+// The contact batch's loads onto the particles, no rolling or suction part, with AVX2: the
+// lanes' force and torques transposed into rows four at a time, then per lane two loads and two
+// stores per Vec3 instead of three of each. Every addition is the scalar loop's, per component
+// and in lane order (bit for bit); the fourth element of a row is never stored. kRuns: particle
+// i's force and torque in registers over its run of pairs (as the scalar loop), else read and
+// written per pair (the same additions in the same order: no other pair of the batch touches i
+// between two of its own, since every j > i).
+struct ScatterRun {
+  int32_t i;
+  __m256d f, t;  // particle i's force and torque, kept over its run of pairs
+};
+
+template <bool kRuns>
+CONEDEM_AVX2 void scatter_lane(const PairBatch& pb, int q, __m256d f, __m256d t_i, __m256d t_j, Vec3* force,
+                               Vec3* torque, Vec3* shear, const ForceSink& sink, ScatterRun& run) {
+  const int32_t i = pb.first[q], j = pb.second[q];
+  double* const sh = shear[pb.pair[q]].data();
+  sh[0] = pb.sx[q], sh[1] = pb.sy[q], sh[2] = pb.sz[q];
+  if constexpr (kRuns) {
+    if (i != run.i) {
+      store3(force[run.i].data(), run.f);
+      store3(torque[run.i].data(), run.t);
+      run.i = i;
+      run.f = load3(force[i].data());
+      run.t = load3(torque[i].data());
+    }
+    run.f = _mm256_sub_pd(run.f, f);
+    run.t = _mm256_sub_pd(run.t, t_i);
+  } else {
+    double* const fi = force[i].data();
+    double* const ti = torque[i].data();
+    const __m256d fi0 = load3(fi), ti0 = load3(ti);
+    store3(fi, _mm256_sub_pd(fi0, f));
+    store3(ti, _mm256_sub_pd(ti0, t_i));
+  }
+  // (loads before stores: force and torque alias below 4 KiB, see ForceSink::add)
+  double* const fj = j < sink.end ? force[j].data() : sink.spill + 6 * static_cast<size_t>(j - sink.end);
+  double* const tj = j < sink.end ? torque[j].data() : fj + 3;
+  const __m256d f0 = load3(fj), t0 = load3(tj);
+  store3(fj, _mm256_add_pd(f0, f));
+  store3(tj, _mm256_add_pd(t0, t_j));
+}
+
+template <bool kRuns>
+__attribute__((target("avx2"))) void scatter_pairs_avx2(const PairBatch& pb, int nq, Vec3* force, Vec3* torque,
+                                                        Vec3* shear, const ForceSink& sink) {
+  ScatterRun run{pb.first[0], _mm256_setzero_pd(), _mm256_setzero_pd()};
+  if constexpr (kRuns) run.f = load3(force[run.i].data()), run.t = load3(torque[run.i].data());
+  int q = 0;
+  for (; q + 4 <= nq; q += 4) {
+    __m256d f[4], a[4], b[4];
+    rows4(pb.fx + q, pb.fy + q, pb.fz + q, f);
+    rows4(pb.tix + q, pb.tiy + q, pb.tiz + q, a);
+    rows4(pb.tjx + q, pb.tjy + q, pb.tjz + q, b);
+    for (int c = 0; c < 4; ++c) scatter_lane<kRuns>(pb, q + c, f[c], a[c], b[c], force, torque, shear, sink, run);
+  }
+  for (; q < nq; ++q)
+    scatter_lane<kRuns>(pb, q, _mm256_set_pd(0.0, pb.fz[q], pb.fy[q], pb.fx[q]),
+                 _mm256_set_pd(0.0, pb.tiz[q], pb.tiy[q], pb.tix[q]), _mm256_set_pd(0.0, pb.tjz[q], pb.tjy[q], pb.tjx[q]),
+                 force, torque, shear, sink, run);
+  if constexpr (kRuns) {
+    store3(force[run.i].data(), run.f);
+    store3(torque[run.i].data(), run.t);
+  }
+}
+
+bool cpu_has_avx2() {
+  __builtin_cpu_init();
+  return __builtin_cpu_supports("avx2");
+}
+const bool kScatterAvx2 = cpu_has_avx2();
 
 }  // namespace
 
@@ -447,6 +521,17 @@ void World::sweep_partition(int t) {
         }
       }
       pair_law<kNormalDash, kShearDash>(pb, nq, dt);
+      if constexpr (!kExtras) {
+        if (kScatterAvx2) {
+          // With the touch test's branch (a packing whose pattern the predictor learns) particle
+          // i's loads stay in registers over its run of pairs, at a branch per pair; with the
+          // branch-free compaction each pair reads and writes i's in memory, branch-free too.
+          // The timed choice (choose_touch_test) times the two together.
+          if (touch_branch_) scatter_pairs_avx2<true>(pb, nq, force, torque, shear, sink);
+          else scatter_pairs_avx2<false>(pb, nq, force, torque, shear, sink);
+          return;
+        }
+      }
       // The pairs of one particle i are consecutive: its force and torque stay in registers for
       // the run, with the same additions in the same order (bit for bit one pair at a time).
       // Scalars throughout, not Vec3 temporaries (see ForceSink::add: no stack round trips).
