@@ -4,6 +4,12 @@
 
 namespace conedem {
 
+bool cpu_has_avx2() {
+  // The explicit init: static initialisers may run before the runtime's own.
+  __builtin_cpu_init();
+  return __builtin_cpu_supports("avx2");
+}
+
 namespace {
 
 void rows3_scalar(const double* rows, const int32_t* idx, int m, double* x, double* y, double* z) {
@@ -70,13 +76,8 @@ __attribute__((target("avx2"))) void rows3_diff_avx2(const double* rows, const i
 using Rows3 = void (*)(const double*, const int32_t*, int, double*, double*, double*);
 using Rows3Diff = void (*)(const double*, const int32_t*, const int32_t*, int, double*, double*, double*);
 
-// Chosen once, from what the processor running the binary supports (the explicit init: this
-// runs among the static initialisers, which may precede the runtime's own).
-bool has_avx2() {
-  __builtin_cpu_init();
-  return __builtin_cpu_supports("avx2");
-}
-const bool kHasAvx2 = has_avx2();
+// Chosen once, from what the processor running the binary supports.
+const bool kHasAvx2 = cpu_has_avx2();
 const Rows3 kRows3 = kHasAvx2 ? rows3_avx2 : rows3_scalar;
 const Rows3Diff kRows3Diff = kHasAvx2 ? rows3_diff_avx2 : rows3_diff_scalar;
 

@@ -10,6 +10,10 @@
 
 namespace conedem {
 
+// Whether the processor running the binary has AVX2 (the sweep's row forms; scalar otherwise).
+// Safe to call from static initialisers.
+bool cpu_has_avx2();
+
 // x[q], y[q], z[q] = rows[3 idx[q] + 0, 1, 2] for q < m.
 void gather_rows3(const double* rows, const int32_t* idx, int m, double* x, double* y, double* z);
 // x[q], y[q], z[q] = rows[3 ib[q] + c] - rows[3 ia[q] + c] for q < m.

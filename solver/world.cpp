@@ -197,10 +197,6 @@ __attribute__((target("avx2"))) void scatter_pairs_avx2(const PairBatch& pb, int
   }
 }
 
-bool cpu_has_avx2() {
-  __builtin_cpu_init();
-  return __builtin_cpu_supports("avx2");
-}
 const bool kScatterAvx2 = cpu_has_avx2();
 
 }  // namespace
