@@ -7,6 +7,7 @@
 namespace conedem {
 
 #define CONEDEM_AVX2 __attribute__((target("avx2"), always_inline)) inline
+#define CONEDEM_AVX2_LAMBDA __attribute__((target("avx2"), always_inline))
 
 CONEDEM_AVX2 void rows4(const double* x, const double* y, const double* z, __m256d r[4]) {
   const __m256d vx = _mm256_loadu_pd(x), vy = _mm256_loadu_pd(y), vz = _mm256_loadu_pd(z);

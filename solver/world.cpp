@@ -696,6 +696,10 @@ void World::sweep_partition(int t) {
 
 void World::integrate_range(int t, int32_t i0, int32_t i1, bool add_spill) {
   if (i0 >= i1) return;
+  if (kScatterAvx2) {
+    integrate_range_avx2(t, i0, i1, add_spill);
+    return;
+  }
   const double dt = dt_s;
   const double alpha = params.local_damping;
   const double gx = params.gravity.x(), gy = params.gravity.y(), gz = params.gravity.z();
@@ -746,6 +750,68 @@ void World::integrate_range(int t, int32_t i0, int32_t i1, bool add_spill) {
     x[0] += dt * v[0], x[1] += dt * v[1], x[2] += dt * v[2];
     const double dx = x[0] - r[0], dy = x[1] - r[1], dz = x[2] - r[2];
     max_d2 = std::max(max_d2, (dx * dx + dy * dy) + dz * dz);
+  }
+  scratch_[t].max_disp2 = max_d2;
+}
+
+// integrate_range with each Vec3 as one AVX2 register (16 + 8-byte loads and stores, see
+// solver/rows_avx2.hpp): the same operations in the same order, component by component, so the
+// results are bit for bit the scalar loop's.
+__attribute__((target("avx2"))) void World::integrate_range_avx2(int t, int32_t i0, int32_t i1, bool add_spill) {
+  const double dt = dt_s;
+  const double alpha = params.local_damping;
+  const __m256d g = _mm256_set_pd(0.0, params.gravity.z(), params.gravity.y(), params.gravity.x());
+  const __m256d vdt = _mm256_set1_pd(dt), valpha = _mm256_set1_pd(alpha), one = _mm256_set1_pd(1.0);
+  const __m256d sign_bit = _mm256_set1_pd(-0.0);
+  const size_t n_ext = external_force.size();
+  double max_d2 = scratch_[t].max_disp2;
+  // (v > 0) - (v < 0), as sgn()
+  auto sgn4 = [&](__m256d v) CONEDEM_AVX2_LAMBDA {
+    const __m256d zero = _mm256_setzero_pd();
+    return _mm256_sub_pd(_mm256_and_pd(_mm256_cmp_pd(v, zero, _CMP_GT_OQ), one),
+                         _mm256_and_pd(_mm256_cmp_pd(v, zero, _CMP_LT_OQ), one));
+  };
+  for (int32_t i = i0; i < i1; ++i) {
+    double* const fp = p.force[i].data();
+    double* const mp = p.torque[i].data();
+    __m256d f = load3(fp), m = load3(mp);
+    if (add_spill) {
+      for (int s = 0; s < t; ++s) {
+        const PartitionPlan& ps = parts_[s];
+        if (i < ps.end || i > ps.hi) continue;
+        const double* sp = scratch_[s].spill.data() + 6 * static_cast<size_t>(i - ps.end);
+        f = _mm256_add_pd(f, load3(sp));
+        m = _mm256_add_pd(m, load3(sp + 3));
+      }
+    }
+    if (static_cast<size_t>(i) < n_ext) f = _mm256_add_pd(f, load3(external_force[i].data()));
+    store3(fp, f);
+    store3(mp, m);
+    double* const v = p.vel[i].data();
+    __m256d vv = load3(v);
+    if (motion[i] == kDynamic) {
+      double* const w = p.angvel[i].data();
+      __m256d ww = load3(w);
+      f = _mm256_add_pd(f, _mm256_mul_pd(_mm256_set1_pd(p.mass[i]), g));
+      if (alpha > 0.0) {
+        f = _mm256_sub_pd(f, _mm256_mul_pd(_mm256_mul_pd(valpha, _mm256_andnot_pd(sign_bit, f)), sgn4(vv)));
+        m = _mm256_sub_pd(m, _mm256_mul_pd(_mm256_mul_pd(valpha, _mm256_andnot_pd(sign_bit, m)), sgn4(ww)));
+      }
+      const __m256d a = _mm256_set1_pd(dt * p.inv_mass[i]), b = _mm256_set1_pd(dt * p.inv_inertia[i]);
+      vv = _mm256_add_pd(vv, _mm256_mul_pd(a, f));
+      ww = _mm256_add_pd(ww, _mm256_mul_pd(b, m));
+      store3(v, vv);
+      store3(w, ww);
+    }
+    double* const x = p.pos[i].data();
+    const __m256d xx = _mm256_add_pd(load3(x), _mm256_mul_pd(vdt, vv));
+    store3(x, xx);
+    const __m256d d = _mm256_sub_pd(xx, load3(ref_pos_[i].data()));
+    const __m256d d2 = _mm256_mul_pd(d, d);
+    const __m128d lo = _mm256_castpd256_pd128(d2);
+    const double sum = (_mm_cvtsd_f64(lo) + _mm_cvtsd_f64(_mm_unpackhi_pd(lo, lo))) +
+                       _mm_cvtsd_f64(_mm256_extractf128_pd(d2, 1));
+    max_d2 = std::max(max_d2, sum);
   }
   scratch_[t].max_disp2 = max_d2;
 }
