@@ -197,7 +197,8 @@ __attribute__((target("avx2"))) void scatter_pairs_avx2(const PairBatch& pb, int
   }
 }
 
-const bool kScatterAvx2 = cpu_has_avx2();
+// The row forms of the sweep and the integration (solver/rows_avx2.hpp), where the processor has AVX2.
+const bool kAvx2 = cpu_has_avx2();
 
 }  // namespace
 
@@ -518,7 +519,7 @@ void World::sweep_partition(int t) {
       }
       pair_law<kNormalDash, kShearDash>(pb, nq, dt);
       if constexpr (!kExtras) {
-        if (kScatterAvx2) {
+        if (kAvx2) {
           // With the touch test's branch (a packing whose pattern the predictor learns) particle
           // i's loads stay in registers over its run of pairs, at a branch per pair; with the
           // branch-free compaction each pair reads and writes i's in memory, branch-free too.
@@ -696,7 +697,7 @@ void World::sweep_partition(int t) {
 
 void World::integrate_range(int t, int32_t i0, int32_t i1, bool add_spill) {
   if (i0 >= i1) return;
-  if (kScatterAvx2) {
+  if (kAvx2) {
     integrate_range_avx2(t, i0, i1, add_spill);
     return;
   }
