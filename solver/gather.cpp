@@ -1,6 +1,6 @@
 #include "solver/gather.hpp"
 
-#include <immintrin.h>
+#include "solver/rows_avx2.hpp"
 
 namespace conedem {
 
@@ -28,30 +28,12 @@ void rows3_diff_scalar(const double* rows, const int32_t* ia, const int32_t* ib,
   }
 }
 
-// Four rows (x, y, z, and a fourth lane never read: the masked load does not touch it, so the
-// last row of an array is safe) transposed into x, y, z vectors.
-__attribute__((target("avx2"))) inline void load4(const double* rows, const int32_t* idx, __m256d& x, __m256d& y,
-                                                 __m256d& z) {
-  const __m256i three = _mm256_set_epi64x(0, -1, -1, -1);
-  const __m256d r0 = _mm256_maskload_pd(rows + 3 * static_cast<size_t>(idx[0]), three);
-  const __m256d r1 = _mm256_maskload_pd(rows + 3 * static_cast<size_t>(idx[1]), three);
-  const __m256d r2 = _mm256_maskload_pd(rows + 3 * static_cast<size_t>(idx[2]), three);
-  const __m256d r3 = _mm256_maskload_pd(rows + 3 * static_cast<size_t>(idx[3]), three);
-  const __m256d t0 = _mm256_unpacklo_pd(r0, r1);  // x0 x1 z0 z1
-  const __m256d t1 = _mm256_unpackhi_pd(r0, r1);  // y0 y1 -  -
-  const __m256d t2 = _mm256_unpacklo_pd(r2, r3);  // x2 x3 z2 z3
-  const __m256d t3 = _mm256_unpackhi_pd(r2, r3);  // y2 y3 -  -
-  x = _mm256_permute2f128_pd(t0, t2, 0x20);
-  y = _mm256_permute2f128_pd(t1, t3, 0x20);
-  z = _mm256_permute2f128_pd(t0, t2, 0x31);
-}
-
 __attribute__((target("avx2"))) void rows3_avx2(const double* rows, const int32_t* idx, int m, double* x, double* y,
                                                double* z) {
   int q = 0;
   for (; q + 4 <= m; q += 4) {
     __m256d vx, vy, vz;
-    load4(rows, idx + q, vx, vy, vz);
+    columns4(rows, idx + q, vx, vy, vz);
     _mm256_storeu_pd(x + q, vx);
     _mm256_storeu_pd(y + q, vy);
     _mm256_storeu_pd(z + q, vz);
@@ -64,8 +46,8 @@ __attribute__((target("avx2"))) void rows3_diff_avx2(const double* rows, const i
   int q = 0;
   for (; q + 4 <= m; q += 4) {
     __m256d ax, ay, az, bx, by, bz;
-    load4(rows, ia + q, ax, ay, az);
-    load4(rows, ib + q, bx, by, bz);
+    columns4(rows, ia + q, ax, ay, az);
+    columns4(rows, ib + q, bx, by, bz);
     _mm256_storeu_pd(x + q, _mm256_sub_pd(bx, ax));
     _mm256_storeu_pd(y + q, _mm256_sub_pd(by, ay));
     _mm256_storeu_pd(z + q, _mm256_sub_pd(bz, az));

@@ -167,8 +167,8 @@ CONEDEM_AVX2 void scatter_lane(const PairBatch& pb, int q, __m256d f, __m256d t_
     store3(ti, _mm256_sub_pd(ti0, t_i));
   }
   // (loads before stores: force and torque alias below 4 KiB, see ForceSink::add)
-  double* const fj = j < sink.end ? force[j].data() : sink.spill + 6 * static_cast<size_t>(j - sink.end);
-  double* const tj = j < sink.end ? torque[j].data() : fj + 3;
+  double *fj, *tj;
+  sink.slots(j, fj, tj);
   const __m256d f0 = load3(fj), t0 = load3(tj);
   store3(fj, _mm256_add_pd(f0, f));
   store3(tj, _mm256_add_pd(t0, t_j));
@@ -503,7 +503,7 @@ void World::sweep_partition(int t) {
       gather_rows3(shear->data(), bk, nq, pb.sx, pb.sy, pb.sz);
       if (!uniform_material_)
         for (int q = 0; q < nq; ++q) {
-          const PairProps& pp = pair_props_[material[bi[q]] * n_materials_ + material[cj[bk[q]]]];
+          const PairProps& pp = pair_props_[material[bi[q]] * n_materials_ + material[bj[q]]];
           pb.kn[q] = pp.kn;
           pb.ks[q] = pp.ks;
           pb.mu[q] = pp.mu;
@@ -511,7 +511,7 @@ void World::sweep_partition(int t) {
       if constexpr (kNormalDash || kShearDash) {
         const bool need_meff = kShearDash || !(cn_pp > 0.0);
         for (int q = 0; q < nq; ++q) {
-          const int32_t i = bi[q], j = cj[bk[q]];
+          const int32_t i = bi[q], j = bj[q];
           const double m_eff = need_meff ? 1.0 / (p.inv_mass[i] + p.inv_mass[j]) : 0.0;
           if constexpr (kNormalDash) pb.cn[q] = cn_pp > 0.0 ? cn_pp : 2.0 * zeta_n * std::sqrt(m_eff * pb.kn[q]);
           if constexpr (kShearDash) pb.cs[q] = 2.0 * zeta_s * std::sqrt(m_eff * pb.ks[q]);
@@ -536,7 +536,7 @@ void World::sweep_partition(int t) {
       double fix = force[run_i].x(), fiy = force[run_i].y(), fiz = force[run_i].z();
       double tix = torque[run_i].x(), tiy = torque[run_i].y(), tiz = torque[run_i].z();
       for (int q = 0; q < nq; ++q) {
-        const int32_t k = bk[q], i = bi[q], j = cj[k];
+        const int32_t k = bk[q], i = bi[q], j = bj[q];
         if (i != run_i) {
           double* const f = force[run_i].data();
           double* const tq = torque[run_i].data();
