@@ -466,6 +466,7 @@ void World::sweep_partition(int t) {
   const double* const radius = p.radius.data();
   const uint16_t* const material = p.material.data();
   const int32_t* const cj = contacts.j.data();
+  const int32_t* const ci = contacts.i.data();
   Vec3* const shear = contacts.shear.data();
   uint8_t* const flag = c_flag_.data();
   const ForceSink sink{force, torque, sc.spill.data(), pl.end};
@@ -492,9 +493,18 @@ void World::sweep_partition(int t) {
     // every particle receives its forces in the same order as one pair at a time.
     auto contact_batch = [&](const int nq) {
       const int32_t* const bk = pb.pair;
-      const int32_t* const bi = pb.first;
+      int32_t* const bi = pb.first;
       int32_t* const bj = pb.second;
-      for (int q = 0; q < nq; ++q) bj[q] = cj[bk[q]];
+      // The pair's particles and radii from its index: the touch test writes only what it
+      // computed (the centre offset) and the index, so its compaction stores three values fewer
+      // per candidate, while these loads run for the touching pairs only.
+      for (int q = 0; q < nq; ++q) {
+        const int32_t k = bk[q], i = ci[k], j = cj[k];
+        bi[q] = i;
+        bj[q] = j;
+        pb.ri[q] = radius[i];
+        pb.rj[q] = radius[j];
+      }
       // Transposing gathers (solver/gather.hpp): the batch is bound by its memory operations.
       gather_rows3(vel->data(), bi, nq, pb.vix, pb.viy, pb.viz);
       gather_rows3(vel->data(), bj, nq, pb.vjx, pb.vjy, pb.vjz);
@@ -611,10 +621,7 @@ void World::sweep_partition(int t) {
           pb.dx[m] = d.x();
           pb.dy[m] = d.y();
           pb.dz[m] = d.z();
-          pb.ri[m] = ri;
-          pb.rj[m] = rj;
           pb.pair[m] = k;
-          pb.first[m] = i;
           if constexpr (!decltype(branch)::value) {
             if (flag[k] & (touching ^ 1)) shear[k].setZero();
             flag[k] = static_cast<uint8_t>(touching);
