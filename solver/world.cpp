@@ -272,6 +272,22 @@ void World::rebuild_neighbors() {
   contacts.i.swap(new_i_);
   contacts.j.swap(new_j_);
   contacts.shear.swap(new_shear_);
+  // Both sets of list buffers (the current one and the one the next rebuild writes into) get
+  // room to grow and are written once here, so that rebuilds in the step loop neither allocate
+  // nor take the first-touch page faults of fresh memory (some 7 ms for the 140 000 pairs of a
+  // 25k-particle bed on this virtual machine, more than a step). A list that outgrows its room
+  // by an eighth is given a quarter more.
+  const size_t nc = contacts.size(), need = nc + nc / 8 + 64, room = nc + nc / 4 + 64;
+  auto grow = [&](auto& v) {
+    if (v.capacity() < need) v.reserve(room);
+  };
+  grow(contacts.i), grow(contacts.j), grow(contacts.shear);
+  grow(new_i_), grow(new_j_), grow(new_shear_);
+  if (new_i_.size() < nc) {
+    new_i_.resize(nc);
+    new_j_.resize(nc);
+    new_shear_.resize(nc, Vec3::Zero());  // (Eigen's default constructor writes nothing)
+  }
   ref_pos_.assign(p.pos.begin(), p.pos.end());
   max_disp2_ = 0.0;
   rebuild_wall_candidates();
@@ -316,18 +332,18 @@ void World::rebuild_wall_candidates() {
       new_wall_.push_back(wall_parts_[c][q + 1]);
     }
   const size_t n_new = new_particle_.size(), n_old = wall_contacts.size();
-  new_shear_.resize(n_new);
+  new_wall_shear_.resize(n_new);
   size_t a = 0;
   for (size_t b = 0; b < n_new; ++b) {
     const uint64_t key = pair_key(new_particle_[b], new_wall_[b]);
     while (a < n_old && pair_key(wall_contacts.particle[a], wall_contacts.wall[a]) < key) ++a;
-    new_shear_[b] = (a < n_old && pair_key(wall_contacts.particle[a], wall_contacts.wall[a]) == key)
+    new_wall_shear_[b] = (a < n_old && pair_key(wall_contacts.particle[a], wall_contacts.wall[a]) == key)
                         ? wall_contacts.shear[a]
                         : Vec3::Zero();
   }
   wall_contacts.particle.swap(new_particle_);
   wall_contacts.wall.swap(new_wall_);
-  wall_contacts.shear.swap(new_shear_);
+  wall_contacts.shear.swap(new_wall_shear_);
   wall_ref_origin_.resize(walls.size());
   wall_ref_radius_.resize(walls.size());
   for (size_t w = 0; w < walls.size(); ++w) {
@@ -339,10 +355,14 @@ void World::rebuild_wall_candidates() {
 
 // ---------------------------------------------------------------- partitions of the sweep
 
-void World::plan() {
+void World::plan(bool structure) {
   const int32_t n = static_cast<int32_t>(p.size());
   const int T = std::max(1, params.threads);
   const size_t nc = contacts.size(), nb = bonds.size();
+  std::vector<int32_t>& bond_count = bond_count_;
+  // The structure (the lists by particle) changes with the lists only; a re-balance between two
+  // rebuilds recomputes the partitions alone.
+  if (structure) {
   // CSR of the pair list by i; the flags say which stored shear forces may be non-zero.
   c_first_.assign(static_cast<size_t>(n) + 1, 0);
   for (size_t k = 0; k < nc; ++k) ++c_first_[contacts.i[k] + 1];
@@ -357,13 +377,13 @@ void World::plan() {
   fill_.assign(bb_first_.begin(), bb_first_.end() - 1);
   for (size_t k = 0; k < nb; ++k) bond_by_i_[fill_[bonds.i[k]]++] = static_cast<int32_t>(k);
   // Every particle's bond count (either end), for the partition balance below.
-  std::vector<int32_t>& bond_count = bond_count_;
   bond_count.assign(static_cast<size_t>(n), 0);
   for (size_t k = 0; k < nb; ++k) {
     ++bond_count[bonds.i[k]];
     ++bond_count[bonds.j[k]];
   }
   planned_bonds_ = nb;
+  }
 
   bool bounds_ok = bounds_valid_ && part_bounds_.size() == static_cast<size_t>(T) + 1 && part_bounds_[0] == 0 &&
                    part_bounds_.back() == n;
@@ -371,11 +391,16 @@ void World::plan() {
   if (!bounds_ok) {
     // Balance the estimated work: per particle the integration, per candidate pair the distance
     // test, per touching pair the contact law, per bond and wall contact their laws (relative
-    // costs measured on the benchmark problems). Depends on the state only.
+    // costs measured block by block on the benchmark problems, docs/benchmarks.md: a wall
+    // contact costs about three touching pairs). Depends on the state only, so that a run
+    // repeats bit for bit for its thread count.
     part_bounds_.assign(static_cast<size_t>(T) + 1, n);
     part_bounds_[0] = 0;
     if (T > 1) {
       weight_.assign(n, 3.0);
+      // Each particle's weight alone (so any split of this loop gives the same weights): it runs
+      // every kRebalanceSteps, and on one thread it would cost about a step.
+#pragma omp parallel for num_threads(T) schedule(static) if (static_cast<size_t>(n) >= kParallelMin)
       for (int32_t i = 0; i < n; ++i) {
         const Vec3 xi = p.pos[i];
         const double ri = p.radius[i];
@@ -383,11 +408,11 @@ void World::plan() {
         for (int32_t k = c_first_[i]; k < c_first_[i + 1]; ++k) {
           const int32_t j = contacts.j[k];
           const double rs = ri + p.radius[j];
-          w += (p.pos[j] - xi).squaredNorm() < rs * rs ? 8.0 : 1.0;
+          w += (p.pos[j] - xi).squaredNorm() < rs * rs ? 5.0 : 1.0;
         }
         weight_[i] += w + 7.0 * bond_count[i];
       }
-      for (size_t k = 0; k < wall_contacts.size(); ++k) weight_[wall_contacts.particle[k]] += 4.0;
+      for (size_t k = 0; k < wall_contacts.size(); ++k) weight_[wall_contacts.particle[k]] += 12.0;
       double total = 0.0;
       for (int32_t i = 0; i < n; ++i) total += weight_[i];
       double acc = 0.0;
@@ -983,10 +1008,11 @@ void World::step() {
   // Work changes as contacts form and break: re-balance the partitions now and then (a
   // deterministic function of the state, so runs repeat bit for bit).
   if (params.threads > 1 && step_index % kRebalanceSteps == 0) bounds_valid_ = false;
-  if (need_plan_ || !bounds_valid_ || bonds.size() != planned_bonds_ ||
-      parts_.size() != static_cast<size_t>(std::max(1, params.threads)) || c_first_.size() != p.size() + 1 ||
-      scratch_.empty() || scratch_[0].wall_force.size() != walls.size())
-    plan();
+  const bool structure_stale = need_plan_ || bonds.size() != planned_bonds_ ||
+                               parts_.size() != static_cast<size_t>(std::max(1, params.threads)) ||
+                               c_first_.size() != p.size() + 1 || scratch_.empty() ||
+                               scratch_[0].wall_force.size() != walls.size();
+  if (structure_stale || !bounds_valid_) plan(structure_stale);
   const bool timed = choose_touch_test();
   touch_branch_steps_ += touch_branch_;
   if (timed) {

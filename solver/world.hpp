@@ -202,7 +202,7 @@ class World {
   // after a barrier in a fixed order. The result depends on T only, never on timing.
   static constexpr int32_t kBlock = 64;             // particles per block of the sweep
   static constexpr size_t kParallelMin = 1024;      // fewer particles: partitions run in turn
-  static constexpr long long kRebalanceSteps = 250; // re-balance the partitions this often
+  static constexpr long long kRebalanceSteps = 50;  // re-balance the partitions this often
   // The automatic touch test: every kTouchRetuneSteps steps, one untimed step and then
   // kTouchProbeSteps timed ones in the order compact, branch, branch, compact, ... (drifts of the
   // machine's speed cancel); the faster form runs until the next probe.
@@ -234,7 +234,7 @@ class World {
   void bond_block(int t, int32_t i0, int32_t i1);
   void force_sweep();
   bool choose_touch_test();  // this step's touch test; true when the probe times its sweep
-  void plan();
+  void plan(bool structure = true);  // structure: the lists by particle too, else the partitions only
   void plan_walls();
   void rebuild_wall_candidates();
   void refresh_props();
@@ -275,7 +275,7 @@ class World {
   std::vector<PartitionScratch> scratch_;
   // Scratch of the list rebuilds and the time step estimate (kept to avoid re-allocation).
   std::vector<int32_t> new_i_, new_j_, fill_;
-  std::vector<Vec3> new_shear_;
+  std::vector<Vec3> new_shear_, new_wall_shear_;
   std::vector<int32_t> new_wall_, new_particle_;
   std::vector<std::vector<int32_t>> wall_parts_;
   std::vector<double> weight_;
