@@ -391,9 +391,9 @@ void World::plan(bool structure) {
   if (!bounds_ok) {
     // Balance the estimated work: per particle the integration, per candidate pair the distance
     // test, per touching pair the contact law, per bond and wall contact their laws (relative
-    // costs measured block by block on the benchmark problems, docs/benchmarks.md: a wall
-    // contact costs about three touching pairs). Depends on the state only, so that a run
-    // repeats bit for bit for its thread count.
+    // costs fitted to timings of 64-particle blocks on the benchmark problems, docs/benchmarks.md;
+    // a block at a wall costs more than its wall law, and its wall contacts carry that). Depends
+    // on the state only, so that a run repeats bit for bit for its thread count.
     part_bounds_.assign(static_cast<size_t>(T) + 1, n);
     part_bounds_[0] = 0;
     if (T > 1) {
