@@ -817,9 +817,13 @@ __attribute__((target("avx2"))) void World::integrate_range_avx2(int t, int32_t 
         m = _mm256_add_pd(m, load3(sp + 3));
       }
     }
+    // The totals are stored for the outputs; unchanged (no spill, no external force), the
+    // particle's force and torque need no store.
     if (static_cast<size_t>(i) < n_ext) f = _mm256_add_pd(f, load3(external_force[i].data()));
-    store3(fp, f);
-    store3(mp, m);
+    if (add_spill || static_cast<size_t>(i) < n_ext) {
+      store3(fp, f);
+      store3(mp, m);
+    }
     double* const v = p.vel[i].data();
     __m256d vv = load3(v);
     if (motion[i] == kDynamic) {
