@@ -355,14 +355,9 @@ void World::rebuild_wall_candidates() {
 
 // ---------------------------------------------------------------- partitions of the sweep
 
-void World::plan(bool structure) {
+void World::plan_lists() {
   const int32_t n = static_cast<int32_t>(p.size());
-  const int T = std::max(1, params.threads);
   const size_t nc = contacts.size(), nb = bonds.size();
-  std::vector<int32_t>& bond_count = bond_count_;
-  // The structure (the lists by particle) changes with the lists only; a re-balance between two
-  // rebuilds recomputes the partitions alone.
-  if (structure) {
   // CSR of the pair list by i; the flags say which stored shear forces may be non-zero.
   c_first_.assign(static_cast<size_t>(n) + 1, 0);
   for (size_t k = 0; k < nc; ++k) ++c_first_[contacts.i[k] + 1];
@@ -376,14 +371,22 @@ void World::plan(bool structure) {
   bond_by_i_.resize(nb);
   fill_.assign(bb_first_.begin(), bb_first_.end() - 1);
   for (size_t k = 0; k < nb; ++k) bond_by_i_[fill_[bonds.i[k]]++] = static_cast<int32_t>(k);
-  // Every particle's bond count (either end), for the partition balance below.
-  bond_count.assign(static_cast<size_t>(n), 0);
+  // Every particle's bond count (either end), for the partition balance.
+  bond_count_.assign(static_cast<size_t>(n), 0);
   for (size_t k = 0; k < nb; ++k) {
-    ++bond_count[bonds.i[k]];
-    ++bond_count[bonds.j[k]];
+    ++bond_count_[bonds.i[k]];
+    ++bond_count_[bonds.j[k]];
   }
   planned_bonds_ = nb;
-  }
+}
+
+void World::plan(bool structure) {
+  const int32_t n = static_cast<int32_t>(p.size());
+  const int T = std::max(1, params.threads);
+  // The lists by particle change with the lists only; a re-balance between two rebuilds
+  // recomputes the partitions alone.
+  if (structure) plan_lists();
+  const std::vector<int32_t>& bond_count = bond_count_;
 
   bool bounds_ok = bounds_valid_ && part_bounds_.size() == static_cast<size_t>(T) + 1 && part_bounds_[0] == 0 &&
                    part_bounds_.back() == n;
@@ -755,12 +758,16 @@ void World::integrate_range(int t, int32_t i0, int32_t i1, bool add_spill) {
         mx += sp[3], my += sp[4], mz += sp[5];
       }
     }
+    // The totals are stored for the outputs; unchanged (no spill, no external force), the
+    // particle's force and torque need no store.
     if (static_cast<size_t>(i) < n_ext) {
       const Vec3& e = external_force[i];
       fx += e.x(), fy += e.y(), fz += e.z();
     }
-    fp[0] = fx, fp[1] = fy, fp[2] = fz;
-    mp[0] = mx, mp[1] = my, mp[2] = mz;
+    if (add_spill || static_cast<size_t>(i) < n_ext) {
+      fp[0] = fx, fp[1] = fy, fp[2] = fz;
+      mp[0] = mx, mp[1] = my, mp[2] = mz;
+    }
     double* const v = p.vel[i].data();
     if (motion[i] == kDynamic) {
       double* const w = p.angvel[i].data();

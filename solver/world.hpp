@@ -234,7 +234,8 @@ class World {
   void bond_block(int t, int32_t i0, int32_t i1);
   void force_sweep();
   bool choose_touch_test();  // this step's touch test; true when the probe times its sweep
-  void plan(bool structure = true);  // structure: the lists by particle too, else the partitions only
+  void plan(bool structure = true);  // structure: the lists by particle too (plan_lists), else the partitions only
+  void plan_lists();                 // the pair and bond lists by particle, the shear flags
   void plan_walls();
   void rebuild_wall_candidates();
   void refresh_props();
