@@ -7,6 +7,7 @@
 #include <set>
 
 #include <Eigen/Dense>
+#include <unsupported/Eigen/SpecialFunctions>
 
 #include "db/store.hpp"
 #include "optimizer/calibration.hpp"
@@ -136,6 +137,25 @@ double chi_square_upper(double x, double dof) {
   return std::clamp(std::exp(log_pref) * h, 0.0, 1.0);
 }
 
+double f_upper(double f, double dof1, double dof2) {
+  if (!(f > 0.0)) return 1.0;
+  if (!std::isfinite(dof2)) return chi_square_upper(f * dof1, dof1);
+  const double x = dof2 / (dof2 + dof1 * f);
+  return std::clamp(Eigen::numext::betainc(0.5 * dof2, 0.5 * dof1, x), 0.0, 1.0);
+}
+
+double effective_noise_dof(const std::vector<double>& sim_sd_mpa, const std::vector<double>& sigma_mpa,
+                           double spread_dof) {
+  const size_t n = std::min(sim_sd_mpa.size(), sigma_mpa.size());
+  if (!(spread_dof > 0.0) || n == 0) return std::numeric_limits<double>::infinity();
+  double share = 0.0;
+  for (size_t k = 0; k < n; ++k)
+    if (sigma_mpa[k] > 0.0) share += std::min(1.0, sim_sd_mpa[k] * sim_sd_mpa[k] / (sigma_mpa[k] * sigma_mpa[k]));
+  share /= static_cast<double>(n);
+  if (!(share > 0.0)) return std::numeric_limits<double>::infinity();
+  return spread_dof / (share * share);
+}
+
 SimulatedSpread simulated_spread(const std::vector<std::vector<double>>& reps, size_t n) {
   SimulatedSpread out;
   out.replicate_sd_mpa.assign(n, 0.0);
@@ -203,15 +223,16 @@ Eigen::MatrixXd residual_correlation(const std::vector<double>& field_se_mpa, do
 
 GapTest gap_test(const std::vector<double>& depth_m, const std::vector<double>& field_mpa,
                  const std::vector<double>& sim_mpa, const std::vector<double>& sigma_mpa, double rho, int n_params,
-                 double alpha, double z_flag) {
+                 double alpha, double z_flag, double noise_dof) {
   return gap_test(depth_m, field_mpa, sim_mpa, sigma_mpa, ar1_correlation(depth_m.size(), std::clamp(rho, 0.0, 0.9)),
-                  n_params, alpha, z_flag);
+                  n_params, alpha, z_flag, noise_dof);
 }
 
 GapTest gap_test(const std::vector<double>& depth_m, const std::vector<double>& field_mpa,
                  const std::vector<double>& sim_mpa, const std::vector<double>& sigma_mpa, const Eigen::MatrixXd& corr,
-                 int n_params, double alpha, double z_flag) {
+                 int n_params, double alpha, double z_flag, double noise_dof) {
   GapTest t;
+  t.noise_dof = noise_dof;
   t.depth_m = depth_m;
   const size_t n = depth_m.size();
   for (size_t k = 0; k + 1 < n; ++k)
@@ -224,7 +245,7 @@ GapTest gap_test(const std::vector<double>& depth_m, const std::vector<double>& 
   }
   t.q_white = whitened_q(t.z, L);
   t.dof = std::max(1, static_cast<int>(n) - n_params);
-  t.p_omnibus = chi_square_upper(t.q_white, t.dof);
+  t.p_omnibus = f_upper(t.q_white / t.dof, t.dof, noise_dof);
   t.p_value = t.p_omnibus;
   // Every candidate effect moves the profile smoothly with depth, and a smooth gap spread over
   // many depths is diluted in the omnibus chi-square's n degrees of freedom (ten independent
@@ -251,7 +272,7 @@ GapTest gap_test(const std::vector<double>& depth_m, const std::vector<double>& 
     const Eigen::VectorXd coef = qr.solve(w);
     t.dof_smooth = static_cast<int>(qr.rank());
     t.q_smooth = (bw * coef).squaredNorm();
-    t.p_smooth = chi_square_upper(t.q_smooth, t.dof_smooth);
+    t.p_smooth = t.dof_smooth > 0 ? f_upper(t.q_smooth / t.dof_smooth, t.dof_smooth, noise_dof) : 1.0;
     const Eigen::VectorXd fit = basis * coef;
     for (size_t k = 0; k < n; ++k) t.smooth_z[k] = fit(static_cast<Eigen::Index>(k));
     t.p_value = std::min(1.0, 2.0 * std::min(t.p_omnibus, t.p_smooth));
@@ -539,7 +560,9 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
   const std::vector<double>& sigma = noise.sigma;
   const Eigen::MatrixXd& corr = noise.corr;
   const int p_base = static_cast<int>(base_spec.size());
-  const GapTest gap = gap_test(depth, field, sim0, sigma, corr, p_base, dspec.alpha, dspec.z_flag);
+  // sigma's simulated part is estimated from the replicates: the test allows for that.
+  const double noise_dof = effective_noise_dof(sim_sd, sigma, spread.dof);
+  const GapTest gap = gap_test(depth, field, sim0, sigma, corr, p_base, dspec.alpha, dspec.z_flag, noise_dof);
   log("gap test: Q = " + std::to_string(gap.q_white) + ", dof " + std::to_string(gap.dof) + ", p = " +
       std::to_string(gap.p_value));
   const double bic0 = gap.q_white + p_base * std::log(static_cast<double>(n));
@@ -874,6 +897,8 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
               {"flagged_intervals", gap.flagged},
               {"candidates", candidates},
               {"gap_test", {{"q_whitened", gap.q_white}, {"dof", gap.dof}, {"p_omnibus", gap.p_omnibus},
+                            // null where sigma is taken as known (the chi-square)
+                            {"noise_dof", std::isfinite(gap.noise_dof) ? json(gap.noise_dof) : json(nullptr)},
                             {"q_smooth", gap.q_smooth}, {"dof_smooth", gap.dof_smooth}, {"p_smooth", gap.p_smooth},
                             {"p_value", gap.p_value},
                             {"alpha", dspec.alpha}, {"significant", gap.significant}, {"rho", gap.rho},

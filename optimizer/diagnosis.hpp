@@ -17,6 +17,7 @@
 //     only when its BIC is lower than the base's by more than `bic_margin` and its held-out
 //     error is lower by more than `cv_margin` (relative), and, re-run on the replicate packings
 //     (`confirm_fresh`), it still beats the base's replicates by `fresh_bic_margin`.
+#include <limits>
 #include <string>
 #include <vector>
 
@@ -76,7 +77,8 @@ struct GapTest {
   double rho = 0.0;            // mean correlation of neighbouring depths' z in the whitening
   double q_white = 0.0;        // sum of the whitened z^2
   int dof = 0;                 // depths minus fitted base parameters (at least 1)
-  double p_omnibus = 1.0;      // P(chi2_dof >= q_white)
+  double p_omnibus = 1.0;      // P(chi2_dof >= q_white), or P(F(dof, noise_dof) >= q_white / dof)
+  double noise_dof = std::numeric_limits<double>::infinity();  // sigma's estimation dof (gap_test)
   // The directed test against smooth gaps: the whitened residuals' projection on the whitened
   // Legendre polynomials P0..P2 in depth (dof_smooth = 3; 0 below five depths, test skipped).
   double q_smooth = 0.0;
@@ -90,13 +92,20 @@ struct GapTest {
 };
 // corr: the correlation matrix of z_k = residual_k / sigma_k (unit diagonal); the residuals are
 // whitened by its Cholesky factor.
+//
+// noise_dof: the degrees of freedom with which sigma was estimated (effective_noise_dof). sigma is
+// not known but estimated from a few replicate packings, so Q / dof is not chi2(dof) / dof under
+// the null but close to F(dof, noise_dof): a small replicate set that happens to agree makes
+// sigma too small and Q too large. Both tests then use the F upper tail; infinity (the default,
+// a known sigma) gives the chi-square.
 GapTest gap_test(const std::vector<double>& depth_m, const std::vector<double>& field_mpa,
                  const std::vector<double>& sim_mpa, const std::vector<double>& sigma_mpa, const Eigen::MatrixXd& corr,
-                 int n_params, double alpha, double z_flag);
+                 int n_params, double alpha, double z_flag,
+                 double noise_dof = std::numeric_limits<double>::infinity());
 // The same with an AR(1) correlation rho^|i - j| (rho clamped to [0, 0.9]).
 GapTest gap_test(const std::vector<double>& depth_m, const std::vector<double>& field_mpa,
                  const std::vector<double>& sim_mpa, const std::vector<double>& sigma_mpa, double rho, int n_params,
-                 double alpha, double z_flag);
+                 double alpha, double z_flag, double noise_dof = std::numeric_limits<double>::infinity());
 Eigen::MatrixXd ar1_correlation(size_t n, double rho);
 // The correlation of z_k = r_k / sigma_k when r is the sum of two independent AR(1) noises, the
 // field mean's (standard error field_se_k, lag-1 correlation field_rho) and the simulation's
@@ -108,6 +117,17 @@ Eigen::MatrixXd residual_correlation(const std::vector<double>& field_se_mpa, do
 
 // Upper tail of the chi-square distribution, P(X >= x) for `dof` degrees of freedom.
 double chi_square_upper(double x, double dof);
+// Upper tail of Fisher's F distribution, P(X >= f) for (dof1, dof2) degrees of freedom: the
+// regularised incomplete beta I_x(dof2 / 2, dof1 / 2) at x = dof2 / (dof2 + dof1 f). An infinite
+// dof2 gives the chi-square's tail of dof1 f.
+double f_upper(double f, double dof1, double dof2);
+// The effective degrees of freedom of sigma_k^2 = field_var_k + sim_sd_k^2 when the simulated part
+// is estimated with spread_dof degrees of freedom and the field's is taken as known
+// (Satterthwaite, with one common estimation error since the spread is pooled over the depths):
+// spread_dof / phi^2, phi the mean share of the simulated variance in sigma^2 over the depths.
+// Infinity where nothing is estimated (no replicates, or no simulated spread).
+double effective_noise_dof(const std::vector<double>& sim_sd_mpa, const std::vector<double>& sigma_mpa,
+                           double spread_dof);
 
 // The simulated seed-to-seed spread per depth from R replicate profiles of n depths. Each
 // depth's own sample sd has R - 1 degrees of freedom (one for two replicates: often far too

@@ -7,6 +7,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <limits>
 
 #include <sys/wait.h>
 #include <unistd.h>
@@ -69,6 +70,71 @@ TEST_CASE("chi-square upper tail against tabulated and closed-form values", "[di
   CHECK(chi_square_upper(37.566235, 20) == Approx(0.01).margin(1e-5));
   for (double x : {0.5, 2.0, 9.0}) CHECK(chi_square_upper(x, 2) == Approx(std::exp(-x / 2)).epsilon(1e-10));
   CHECK(chi_square_upper(0.0, 5) == 1.0);
+}
+
+TEST_CASE("F upper tail against tabulated and closed-form values", "[diagnosis][analytic]") {
+  // 5 % critical values of F(dof1, dof2) from the standard tables.
+  CHECK(f_upper(3.708, 3, 10) == Approx(0.05).margin(1e-4));
+  CHECK(f_upper(2.073, 9, 50) == Approx(0.05).margin(2e-4));
+  CHECK(f_upper(4.965, 1, 10) == Approx(0.05).margin(1e-4));
+  CHECK(f_upper(6.552, 3, 10) == Approx(0.01).margin(1e-4));  // 1 %
+  // dof1 = 2: P(F >= f) = (1 + 2 f / dof2)^(-dof2 / 2) in closed form.
+  for (double f : {0.3, 1.0, 4.0})
+    for (double d2 : {3.0, 10.0, 40.0}) CHECK(f_upper(f, 2, d2) == Approx(std::pow(1 + 2 * f / d2, -d2 / 2)).epsilon(1e-9));
+  // An estimate with infinitely many dof is a known variance: the chi-square's tail.
+  CHECK(f_upper(1.7, 9, std::numeric_limits<double>::infinity()) == chi_square_upper(1.7 * 9, 9));
+  CHECK(f_upper(1.7, 9, 1e7) == Approx(chi_square_upper(1.7 * 9, 9)).epsilon(1e-4));
+  CHECK(f_upper(0.0, 3, 10) == 1.0);
+}
+
+TEST_CASE("effective noise dof: the spread's dof over the squared mean share of simulated variance", "[diagnosis][analytic]") {
+  // All of sigma^2 simulated: the spread's own dof; half of it: four times that; none: known.
+  CHECK(effective_noise_dof({0.2, 0.3}, {0.2, 0.3}, 10.0) == Approx(10.0));
+  CHECK(effective_noise_dof({0.2, 0.3}, {0.2 * std::sqrt(2.0), 0.3 * std::sqrt(2.0)}, 10.0) == Approx(40.0));
+  CHECK(std::isinf(effective_noise_dof({0.0, 0.0}, {0.1, 0.1}, 10.0)));
+  CHECK(std::isinf(effective_noise_dof({0.2, 0.3}, {0.2, 0.3}, 0.0)));  // no replicates
+}
+
+TEST_CASE("gap test: the level holds when the model's spread is estimated from two replicates", "[diagnosis][analytic]") {
+  // The diagnosis' own noise model under the null: field = truth + its standard error (known),
+  // the calibrated profile = truth + one packing's noise, whose spread is estimated from two
+  // replicate packings (simulated_spread, pooled over the depths: 10 dof). Taking that estimate
+  // as the true sigma (the chi-square) rejects far more often than alpha, because two packings
+  // that happen to agree make sigma small; the F test with the estimate's dof keeps the level.
+  Rng rng(23);
+  auto normal = [&] {
+    const double u1 = std::max(1e-300, rng.uniform()), u2 = rng.uniform();
+    return std::sqrt(-2 * std::log(u1)) * std::cos(2 * M_PI * u2);
+  };
+  const size_t n = 10;
+  const double alpha = 0.05, field_se = 0.05, sim_sd = 0.2, truth = 1.0;
+  std::vector<double> depth;
+  for (size_t k = 1; k <= n; ++k) depth.push_back(0.01 * static_cast<double>(k));
+  const int draws = 4000;
+  int rejected_chi2 = 0, rejected_f = 0;
+  double dof_seen = 0.0;
+  for (int d = 0; d < draws; ++d) {
+    std::vector<double> field(n), sim(n), sim_sd_est(n), sigma(n);
+    std::vector<std::vector<double>> reps(2, std::vector<double>(n));
+    for (size_t k = 0; k < n; ++k) {
+      field[k] = truth + field_se * normal();
+      sim[k] = truth + sim_sd * normal();
+      for (auto& r : reps) r[k] = truth + sim_sd * normal();
+    }
+    const SimulatedSpread spread = simulated_spread(reps, n);
+    for (size_t k = 0; k < n; ++k) sigma[k] = std::sqrt(field_se * field_se + spread.sd_mpa[k] * spread.sd_mpa[k]);
+    const double dof = effective_noise_dof(spread.sd_mpa, sigma, spread.dof);
+    dof_seen += dof / draws;
+    rejected_chi2 += gap_test(depth, field, sim, sigma, 0.0, 0, alpha, 2.0).significant;
+    rejected_f += gap_test(depth, field, sim, sigma, 0.0, 0, alpha, 2.0, dof).significant;
+  }
+  const double rate_chi2 = rejected_chi2 / double(draws), rate_f = rejected_f / double(draws);
+  INFO("chi-square rate " << rate_chi2 << ", F rate " << rate_f << ", mean effective dof " << dof_seen);
+  CHECK(dof_seen > 10.0);     // the field's known part adds some
+  CHECK(rate_chi2 > 1.6 * alpha);  // the flaw this guards against (measured: twice alpha)
+  // Bonferroni of two tests: at most alpha (binomial sd of 0.05 over 4000 draws: 0.0034).
+  CHECK(rate_f < alpha + 0.012);
+  CHECK(rate_f > 0.2 * alpha);  // not conservative to uselessness
 }
 
 TEST_CASE("pooled lag-1 correlation recovers the rho of AR(1) replicate profiles", "[diagnosis][analytic]") {
