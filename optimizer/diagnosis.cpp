@@ -137,6 +137,12 @@ double chi_square_upper(double x, double dof) {
   return std::clamp(std::exp(log_pref) * h, 0.0, 1.0);
 }
 
+namespace {
+// Below this many degrees of freedom of the noise floor the F test's tail is much heavier than
+// the chi-square's (F(3, 30) needs 2.9 where chi2(3) / 3 needs 2.6 at 5 %; F(3, 10) 3.7).
+constexpr double kFewNoiseDof = 40.0;
+}  // namespace
+
 double f_upper(double f, double dof1, double dof2) {
   if (!(f > 0.0)) return 1.0;
   if (!std::isfinite(dof2)) return chi_square_upper(f * dof1, dof1);
@@ -871,6 +877,12 @@ json run_diagnosis(const Scenario& s, const MeasuredProfile& data, const RunCont
     if (cand["absorbed_by_base"] == true) absorbed.push_back(cand["effect"]);
   if (!gap.significant) {
     verdict["reason"] = "no significant gap: the misfit is within the noise (p = " + std::to_string(gap.p_value) + ")";
+    // A noise floor from few packings leaves the test little power: say so, and what helps.
+    if (std::isfinite(gap.noise_dof) && gap.noise_dof < kFewNoiseDof)
+      verdict["reason"] = verdict["reason"].get<std::string>() + "; the model's spread rests on " +
+                          std::to_string(reps.size()) + " replicate packings (noise dof " +
+                          std::to_string(static_cast<int>(std::lround(gap.noise_dof))) +
+                          "), so a real gap of this size may not show: more replicates sharpen the test";
     // Effects whose signature the base parameters reproduce cannot be ruled out by any fit.
     if (!absorbed.empty()) verdict["indistinguishable_from_base"] = absorbed;
   } else if (counting.empty()) {

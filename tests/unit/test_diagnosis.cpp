@@ -438,6 +438,49 @@ TEST_CASE("the model's spread is one packing's over sqrt(S) when each evaluation
   CHECK(z2 / count < 1.5);
 }
 
+TEST_CASE("the gap test's noise dof comes from the replicates and a thin noise floor is reported",
+          "[diagnosis][spread]") {
+  // The rough stand-in above, rougher (the packing noise dominating sigma, as on the DEM), with two
+  // replicate packings: the spread's 15 x 1 degrees of freedom, diluted by the field's known
+  // share of sigma^2 (effective_noise_dof), are the F tests' second dof. Reference: the same
+  // formula on the report's own per-depth columns.
+  const double c = 0.3;
+  const SimulateFn clean = surrogate();
+  const SimulateFn rough = [clean, c](const Scenario& sc, const std::vector<double>& depths, std::atomic<bool>* cancel) {
+    SimulatedProfile p = clean(sc, depths, cancel);
+    Rng packing(static_cast<std::uint64_t>(sc.seed));
+    for (double& ci : p.ci_mpa) ci += c * std::sqrt(std::max(ci, 0.0)) * packing.normal();
+    return p;
+  };
+  Scenario s = diagnosis_case(json{{"effects", {"compacted_layer"}}, {"confirm", 0}});
+  json cal = s.extra["calibration"];
+  cal["replicates"] = 2;
+  cal["replicate_seeds"] = {1001, 1002};
+  s.extra["calibration"] = cal;
+  s = diagnosis_scenario_from_json(scenario_to_json(s));
+  const json report = run_diagnosis(s, field_of("none", {}, 101), RunContext{}, {rough, {}});
+  const json& g = report["gap_test"];
+  INFO(g.dump());
+  CHECK(g["spread_dof"] == 15.0);  // 15 depths x (2 - 1)
+  double share = 0.0;
+  for (const auto& row : report["profile"]) {
+    const double ss = row["sim_sd_mpa"].get<double>(), sg = row["sigma_mpa"].get<double>();
+    share += ss * ss / (sg * sg) / static_cast<double>(report["profile"].size());
+  }
+  REQUIRE(g["noise_dof"].is_number());
+  CHECK(g["noise_dof"].get<double>() == Approx(15.0 / (share * share)).epsilon(1e-9));
+  // The p-values are the F tails at that dof, not the chi-square's.
+  CHECK(g["p_omnibus"].get<double>() ==
+        Approx(f_upper(g["q_whitened"].get<double>() / g["dof"].get<double>(), g["dof"].get<double>(),
+                       g["noise_dof"].get<double>())).epsilon(1e-12));
+  const double chi2_p = chi_square_upper(g["q_whitened"].get<double>(), g["dof"].get<double>());
+  CHECK((g["p_omnibus"].get<double>() > chi2_p || g["q_whitened"].get<double>() < g["dof"].get<double>()));
+  // Data of the model itself: no gap, and with so thin a noise floor the reason says so.
+  CHECK(report["verdict"]["kind"] == "none");
+  REQUIRE(g["noise_dof"].get<double>() < 40.0);
+  CHECK(report["verdict"]["reason"].get<std::string>().find("more replicates sharpen the test") != std::string::npos);
+}
+
 TEST_CASE("diagnosis finds a planted strength gradient", "[diagnosis]") {
   const json report =
       run_diagnosis(diagnosis_case(), field_of("strength_gradient", {{"per_m", 15.0}}), RunContext{}, {surrogate(), {}});
