@@ -279,7 +279,9 @@ async function diagnosisView(container, job, ctx) {
     h("p", { class: "muted" }, `gap test: whitened chi-square ${fmtNumber(g.q_whitened)} on ${g.dof} degrees of freedom` +
       (g.dof_smooth ? ` (p = ${fmtNumber(g.p_omnibus)}), smooth part ${fmtNumber(g.q_smooth)} on ${g.dof_smooth} ` +
         `(p = ${fmtNumber(g.p_smooth)}), combined` : "") +
-      ` p = ${fmtNumber(g.p_value)} (${g.significant ? "significant" : "within the noise"} at ${g.alpha}); ` +
+      ` p = ${fmtNumber(g.p_value)} (${g.significant ? "significant" : "within the noise"} at ${g.alpha}` +
+      // F tests where the model's spread is estimated from the replicates (docs/diagnosis.md, step 3)
+      (typeof g.noise_dof === "number" ? `; F tests, noise estimated with ${fmtNumber(g.noise_dof)} dof` : "") + "); " +
       `neighbouring depths correlated with rho = ${fmtNumber(g.rho)}` +
       (g.field_rho_source ? ` (field ${fmtNumber(g.field_rho)}, ${g.field_rho_source}; replicates ${fmtNumber(g.replicate_rho)})` : "")),
     chart,
