@@ -31,6 +31,19 @@ namespace {
 // 1e5 Pa) z MPa plus each effect's signature.
 SimulateFn surrogate() { return surrogate_penetration(); }
 
+// The stand-in with a packing's own roughness: each seed adds a fixed Gaussian deviation of sd
+// c sqrt(CI) at every depth (var = c^2 CI, the pooled form of step 2), the same for every
+// parameter set, as a packing's pattern is.
+SimulateFn rough_surrogate(double c) {
+  const SimulateFn clean = surrogate();
+  return [clean, c](const Scenario& sc, const std::vector<double>& depths, std::atomic<bool>* cancel) {
+    SimulatedProfile p = clean(sc, depths, cancel);
+    Rng packing(static_cast<std::uint64_t>(sc.seed));
+    for (double& ci : p.ci_mpa) ci += c * std::sqrt(std::max(ci, 0.0)) * packing.normal();
+    return p;
+  };
+}
+
 Scenario diagnosis_case(const json& diagnosis = json::object()) {
   json j = json::parse(R"({
     "container": {"side_m": 0.1, "height_m": 0.25},
@@ -396,20 +409,12 @@ TEST_CASE("a nested candidate never fits worse than the base: a refit that ends 
 
 TEST_CASE("the model's spread is one packing's over sqrt(S) when each evaluation averages S packings",
           "[diagnosis][spread]") {
-  // A stand-in with a packing's own roughness: each seed adds a fixed Gaussian deviation of sd
-  // c sqrt(CI) at every depth (var = c^2 CI, the pooled form of step 2), independent of the
-  // parameters. The replicates are single packings, the calibrated profile the mean of four: the
+  // The rough stand-in (rough_surrogate). The replicates are single packings, the calibrated
+  // profile the mean of four: the
   // residuals' simulated part then has a quarter of a replicate's variance, and the whitened z
   // must be near unit normal. Counting a single packing's spread instead inflates sigma about
   // twofold and mean z^2 falls by a factor of about four.
-  const double c = 0.1;  // MPa^0.5: sd 0.08 MPa where CI = 0.64 MPa
-  const SimulateFn clean = surrogate();
-  const SimulateFn rough = [clean, c](const Scenario& sc, const std::vector<double>& depths, std::atomic<bool>* cancel) {
-    SimulatedProfile p = clean(sc, depths, cancel);
-    Rng packing(static_cast<std::uint64_t>(sc.seed));  // the same deviations for every parameter
-    for (double& ci : p.ci_mpa) ci += c * std::sqrt(std::max(ci, 0.0)) * packing.normal();
-    return p;
-  };
+  const SimulateFn rough = rough_surrogate(0.1);  // MPa^0.5: sd 0.08 MPa where CI = 0.64 MPa
   Scenario s = diagnosis_case(json{{"effects", {"compacted_layer"}}, {"confirm", 0}});
   json cal = s.extra["calibration"];
   cal["seeds"] = {1, 2, 3, 4};
@@ -444,14 +449,7 @@ TEST_CASE("the gap test's noise dof comes from the replicates and a thin noise f
   // replicate packings: the spread's 15 x 1 degrees of freedom, diluted by the field's known
   // share of sigma^2 (effective_noise_dof), are the F tests' second dof. Reference: the same
   // formula on the report's own per-depth columns.
-  const double c = 0.3;
-  const SimulateFn clean = surrogate();
-  const SimulateFn rough = [clean, c](const Scenario& sc, const std::vector<double>& depths, std::atomic<bool>* cancel) {
-    SimulatedProfile p = clean(sc, depths, cancel);
-    Rng packing(static_cast<std::uint64_t>(sc.seed));
-    for (double& ci : p.ci_mpa) ci += c * std::sqrt(std::max(ci, 0.0)) * packing.normal();
-    return p;
-  };
+  const SimulateFn rough = rough_surrogate(0.3);
   Scenario s = diagnosis_case(json{{"effects", {"compacted_layer"}}, {"confirm", 0}});
   json cal = s.extra["calibration"];
   cal["replicates"] = 2;
