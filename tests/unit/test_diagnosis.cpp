@@ -115,10 +115,7 @@ TEST_CASE("gap test: the level holds when the model's spread is estimated from t
   // as the true sigma (the chi-square) rejects far more often than alpha, because two packings
   // that happen to agree make sigma small; the F test with the estimate's dof keeps the level.
   Rng rng(23);
-  auto normal = [&] {
-    const double u1 = std::max(1e-300, rng.uniform()), u2 = rng.uniform();
-    return std::sqrt(-2 * std::log(u1)) * std::cos(2 * M_PI * u2);
-  };
+  auto normal = [&] { return rng.normal(); };
   const size_t n = 10;
   const double alpha = 0.05, field_se = 0.05, sim_sd = 0.2, truth = 1.0;
   std::vector<double> depth;
@@ -127,7 +124,7 @@ TEST_CASE("gap test: the level holds when the model's spread is estimated from t
   int rejected_chi2 = 0, rejected_f = 0;
   double dof_seen = 0.0;
   for (int d = 0; d < draws; ++d) {
-    std::vector<double> field(n), sim(n), sim_sd_est(n), sigma(n);
+    std::vector<double> field(n), sim(n), sigma(n);
     std::vector<std::vector<double>> reps(2, std::vector<double>(n));
     for (size_t k = 0; k < n; ++k) {
       field[k] = truth + field_se * normal();
@@ -410,9 +407,8 @@ TEST_CASE("a nested candidate never fits worse than the base: a refit that ends 
 TEST_CASE("the model's spread is one packing's over sqrt(S) when each evaluation averages S packings",
           "[diagnosis][spread]") {
   // The rough stand-in (rough_surrogate). The replicates are single packings, the calibrated
-  // profile the mean of four: the
-  // residuals' simulated part then has a quarter of a replicate's variance, and the whitened z
-  // must be near unit normal. Counting a single packing's spread instead inflates sigma about
+  // profile the mean of four: the residuals' simulated part then has a quarter of a replicate's
+  // variance, and the whitened z must be near unit normal. Counting a single packing's spread instead inflates sigma about
   // twofold and mean z^2 falls by a factor of about four.
   const SimulateFn rough = rough_surrogate(0.1);  // MPa^0.5: sd 0.08 MPa where CI = 0.64 MPa
   Scenario s = diagnosis_case(json{{"effects", {"compacted_layer"}}, {"confirm", 0}});
@@ -445,10 +441,10 @@ TEST_CASE("the model's spread is one packing's over sqrt(S) when each evaluation
 
 TEST_CASE("the gap test's noise dof comes from the replicates and a thin noise floor is reported",
           "[diagnosis][spread]") {
-  // The rough stand-in above, rougher (the packing noise dominating sigma, as on the DEM), with two
-  // replicate packings: the spread's 15 x 1 degrees of freedom, diluted by the field's known
-  // share of sigma^2 (effective_noise_dof), are the F tests' second dof. Reference: the same
-  // formula on the report's own per-depth columns.
+  // The rough stand-in (rough_surrogate), rougher (the packing noise dominating sigma, as on
+  // the DEM), with two replicate packings: the spread's 15 x 1 degrees of freedom, diluted by
+  // the field's known share of sigma^2 (effective_noise_dof), are the F tests' second dof.
+  // Reference: the same formula on the report's own per-depth columns.
   const SimulateFn rough = rough_surrogate(0.3);
   Scenario s = diagnosis_case(json{{"effects", {"compacted_layer"}}, {"confirm", 0}});
   json cal = s.extra["calibration"];
