@@ -1,0 +1,45 @@
+#!/usr/bin/env bash
+# Two-thread scaling read against each core's own speed. A `conedem bench` case runs with one
+# thread pinned to core 0, with two threads on cores 0 and 1, and with one thread pinned to core 1,
+# in that order, repeated. On a virtual machine the two cores need not be equally fast at the same
+# moment (another guest on a core's sibling thread), and a one-thread run lands on whichever core
+# the scheduler picks, so "two threads / one thread" mixes the code's scaling with the host's
+# state. Printed per repeat:
+#   two/fast     the two-thread rate over the faster core's one-thread rate (the usual ratio)
+#   two/(2 slow) over twice the slower core's: a partition balanced by work waits for the slower
+#                core, so this is the parallel efficiency the code itself reaches (1 = perfect)
+#   slow/fast    how unequal the cores were in that repeat
+# and the medians at the end.
+#
+# usage: bench/cores.sh [repeats] [bench arguments...]    (default: 4 penetrate --fast --steps 1500)
+#   e.g. bench/cores.sh 6 settle --n 25000 --steps 1000
+#   CONEDEM  the binary (default <repo>/build/conedem)
+set -euo pipefail
+REPO=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+CONEDEM=${CONEDEM:-$REPO/build/conedem}
+repeats=${1:-4}
+[ $# -gt 0 ] && shift
+[ $# -gt 0 ] || set -- penetrate --fast --steps 1500
+[ "$(nproc)" -ge 2 ] || { echo "cores.sh: needs two cores" >&2; exit 1; }
+rate() { python3 -c 'import json, sys; print(json.loads(sys.stdin.readline())["particle_steps_per_s"])'; }
+rows=()
+for _ in $(seq "$repeats"); do
+  a=$(taskset -c 0 "$CONEDEM" bench "$@" --threads 1 --json | rate)
+  t=$(taskset -c 0,1 "$CONEDEM" bench "$@" --threads 2 --json | rate)
+  b=$(taskset -c 1 "$CONEDEM" bench "$@" --threads 1 --json | rate)
+  rows+=("$a $b $t")
+done
+python3 - "${rows[@]}" <<'PY'
+import statistics, sys
+print("| core 0, 1 thread | core 1, 1 thread | 2 threads | two/fast | two/(2 slow) | slow/fast |")
+print("|---|---|---|---|---|---|")
+cols = []
+for row in sys.argv[1:]:
+    a, b, t = map(float, row.split())
+    fast, slow = max(a, b), min(a, b)
+    c = (t / fast, t / (2 * slow), slow / fast)
+    cols.append(c)
+    print("| %.3g | %.3g | %.3g | %.2f | %.2f | %.2f |" % ((a, b, t) + c))
+med = [statistics.median(c[k] for c in cols) for k in range(3)]
+print("| median | | | %.2f | %.2f | %.2f |" % tuple(med))
+PY
