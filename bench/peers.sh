@@ -13,6 +13,10 @@
 #   RUN_TIMEOUT seconds before a single run is killed (default 900)
 #   WAIT_IDLE   before each run, wait up to this many seconds for the CPUs to be idle (default 0: off;
 #               --wait-idle sets 600), for a machine shared with other work
+#   PIN         1 (default): the one-core runs of repeat r all run on core (r - 1) mod nproc (taskset),
+#               so the tools of one repeat meet the same core; 0: wherever the scheduler puts them.
+#               On a virtual machine the cores need not be equally fast at the same moment
+#               (bench/cores.sh), and unpinned runs mix that into the ratios.
 # --quick is a smoke run: N=10000, R=1.
 #
 # Output: raw lines in $OUT_DIR/raw.txt (rewritten each sitting), one log per run in
@@ -41,6 +45,7 @@ CONEDEM=${CONEDEM:-$REPO/build/conedem}
 CONEDEM_ARGS=${CONEDEM_ARGS:-}
 RUN_TIMEOUT=${RUN_TIMEOUT:-900}
 WAIT_IDLE=${WAIT_IDLE:-0}
+PIN=${PIN:-1}
 P=${P:-"settle dense"}
 N=${N:-"10000 25000 100000"}
 S=${S:-1000}
@@ -58,6 +63,7 @@ while [ $# -gt 0 ]; do
     --repeats) R=$2; shift ;;
     --tools) TOOLS=$2; shift ;;
     --wait-idle) [ "$WAIT_IDLE" != 0 ] || WAIT_IDLE=600 ;;
+    --no-pin) PIN=0 ;;
     -h|--help) usage; exit 0 ;;
     *) echo "peers.sh: unknown argument '$1' (try --help)" >&2; exit 2 ;;
   esac
@@ -140,7 +146,7 @@ cpu_busy() {
   # GNU nproc honours OMP_NUM_THREADS, which is set to 1 above
   echo "# machine: $cpu, nproc $(env -u OMP_NUM_THREADS nproc), $mem"
   echo "# versions: lammps $(pkgver lammps), liggghts $(pkgver liggghts), openmpi $(pkgver openmpi-bin), conedem $rev"
-  echo "# settings: problems '$P', N '$N', S $S, cores '$CORES', repeats $R, tools '$TOOLS'"
+  echo "# settings: problems '$P', N '$N', S $S, cores '$CORES', repeats $R, tools '$TOOLS', one-core runs pinned: $PIN"
   [ -z "$skipped" ] || echo "# note: $skipped"
   echo "# cpu busy before start: $(cpu_busy)% (1 s sample), load average $(cut -d' ' -f1-3 /proc/loadavg)"
 } > "$RAW"
@@ -176,12 +182,17 @@ timed() {
   return $rc
 }
 
+# pin_prefix CORES: the taskset prefix of a one-core run of the current repeat ($PIN_CORE), else nothing
+pin_prefix() { [ "$1" = 1 ] && [ "$PIN" = 1 ] && echo "taskset -c $PIN_CORE"; true; }
+
 # run_peer TOOL PROBLEM N CORES LOG -> prints "loop=... wall=... rss_kb=... ..." or fails
 run_peer() {
   local tool=$1 p=$2 n=$3 c=$4 log=$5 exe=lmp launch
   [ "$tool" = liggghts ] && exe=liggghts
   local cmd=(sh -c "$RANK_SH" "$log" "$exe" -in in.settle -var N "$n" -var S "$S" -var P "$p" -log none)
-  if [ "$c" = 1 ]; then launch=("${cmd[@]}"); else launch=(mpirun -np "$c" --bind-to core "${cmd[@]}"); fi
+  # shellcheck disable=SC2207  # the prefix is two words or none
+  local pin=($(pin_prefix "$c"))
+  if [ "$c" = 1 ]; then launch=("${pin[@]}" "${cmd[@]}"); else launch=(mpirun -np "$c" --bind-to core "${cmd[@]}"); fi
   timed "$log" "$OUT_DIR/$tool" "${launch[@]}" || return 1
   local loop
   loop=$(grep -m1 'Loop time of' "$log" | awk '{print $4}')
@@ -192,9 +203,11 @@ run_peer() {
 # run_conedem PROBLEM N THREADS LOG
 run_conedem() {
   local p=$1 n=$2 t=$3 log=$4
+  # shellcheck disable=SC2207  # the prefix is two words or none
+  local pin=($(pin_prefix "$t"))
   # CONEDEM_ARGS is split on spaces on purpose (extra flags)
   # shellcheck disable=SC2086
-  OMP_NUM_THREADS=$t timed "$log" "$REPO" sh -c "$RANK_SH" "$log" \
+  OMP_NUM_THREADS=$t timed "$log" "$REPO" "${pin[@]}" sh -c "$RANK_SH" "$log" \
     "$CONEDEM" bench "$p" --n "$n" --steps "$S" --threads "$t" --json $CONEDEM_ARGS || return 1
   local kv
   kv=$(python3 "$REPO/bench/peers_table.py" --conedem-json "$log") || return 1
@@ -232,6 +245,7 @@ note "$total runs: problems '$P', N '$N', S $S, cores '$CORES', repeats $R, tool
 # spell of the machine hits all tools alike instead of one tool's whole series.
 i=0
 for rep in $(seq 1 "$R"); do
+  PIN_CORE=$(( (rep - 1) % $(nproc) ))
   for p in $P; do for n in $N; do for c in $CORES; do for tool in $TOOLS; do
     i=$((i + 1))
     log=$OUT_DIR/logs/${tool}_${p}_${n}_c${c}_r${rep}.log
@@ -242,7 +256,9 @@ for rep in $(seq 1 "$R"); do
       res=$(run_peer "$tool" "$p" "$n" "$c" "$log") && st=ok || st=fail
     fi
     [ "$st" = ok ] || res=""
-    echo "run tool=$tool P=$p N=$n S=$S cores=$c rep=$rep status=$st $res log=logs/${log##*/}" >> "$RAW"
+    pinned=none
+    [ "$c" = 1 ] && [ "$PIN" = 1 ] && pinned=$PIN_CORE
+    echo "run tool=$tool P=$p N=$n S=$S cores=$c rep=$rep pinned=$pinned status=$st $res log=logs/${log##*/}" >> "$RAW"
     if [ "$st" = ok ]; then
       note "[$i/$total] $p N=$n cores=$c $tool: $(echo "$res" | grep -o 'loop=[^ ]*') s"
     else
