@@ -149,10 +149,7 @@ TEST_CASE("gap test: the level holds when the model's spread is estimated from t
 
 TEST_CASE("pooled lag-1 correlation recovers the rho of AR(1) replicate profiles", "[diagnosis][analytic]") {
   Rng rng(3);
-  auto normal = [&] {
-    const double u1 = std::max(1e-300, rng.uniform()), u2 = rng.uniform();
-    return std::sqrt(-2 * std::log(u1)) * std::cos(2 * M_PI * u2);
-  };
+  auto normal = [&] { return rng.normal(); };
   std::vector<std::vector<double>> reps(400, std::vector<double>(30));
   for (auto& r : reps) {
     double e = normal();
@@ -178,10 +175,7 @@ TEST_CASE("simulated spread: pooled over depths as var = c2 mean, never below a 
   CHECK(s2.sd_mpa[2] == Approx(std::sqrt(0.08)).epsilon(1e-12));      // its own where that is larger
   // Many replicates of a process whose variance is c2 times its mean recover c2.
   Rng rng(5);
-  auto normal = [&] {
-    const double u1 = std::max(1e-300, rng.uniform()), u2 = rng.uniform();
-    return std::sqrt(-2 * std::log(u1)) * std::cos(2 * M_PI * u2);
-  };
+  auto normal = [&] { return rng.normal(); };
   const double c2_true = 0.09;  // sd 0.3 sqrt(CI), as the DEM's replicates show
   std::vector<std::vector<double>> reps(1000, std::vector<double>(8));  // c2 to about 1.6 %
   for (auto& r : reps)
@@ -290,10 +284,7 @@ TEST_CASE("gap test: the combined test keeps its level on correlated noise", "[d
   // Null residuals: AR(1) with the rho the test whitens by, no base fit. Each test alone has
   // level alpha / 2 under Bonferroni, so the combined rejection rate lies in [alpha / 2, alpha].
   Rng rng(17);
-  auto normal = [&] {
-    const double u1 = std::max(1e-300, rng.uniform()), u2 = rng.uniform();
-    return std::sqrt(-2 * std::log(u1)) * std::cos(2 * M_PI * u2);
-  };
+  auto normal = [&] { return rng.normal(); };
   const double rho = 0.5, alpha = 0.05;
   std::vector<double> depth, sim, sigma;
   for (int k = 1; k <= 15; ++k) {
