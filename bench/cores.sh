@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # Two-thread scaling read against each core's own speed. A `conedem bench` case runs with one
 # thread pinned to core 0, with two threads on cores 0 and 1, with one thread pinned to core 1,
-# and as two one-thread processes at once (one per core), in that order, repeated. On a virtual machine the two cores need not be equally fast at the same
-# moment (another guest on a core's sibling thread), and a one-thread run lands on whichever core
-# the scheduler picks, so "two threads / one thread" mixes the code's scaling with the host's
+# and as two one-thread processes at once (one per core), in that order, repeated. On a virtual
+# machine the two cores need not be equally fast at the same moment (another guest on a core's
+# sibling thread), and a one-thread run lands on whichever core the scheduler picks, so "two threads / one thread" mixes the code's scaling with the host's
 # state. Printed per repeat:
 #   two/fast     the two-thread rate over the faster core's one-thread rate (the usual ratio)
 #   two/(2 slow) over twice the slower core's: a partition balanced by work waits for the slower
@@ -21,6 +21,7 @@ REPO=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 CONEDEM=${CONEDEM:-$REPO/build/conedem}
 repeats=${1:-4}
 [ $# -gt 0 ] && shift
+[[ $repeats =~ ^[1-9][0-9]*$ ]] || { echo "cores.sh: repeats must be a positive integer, not '$repeats'" >&2; exit 2; }
 [ $# -gt 0 ] || set -- penetrate --fast --steps 1500
 [ "$(nproc)" -ge 2 ] || { echo "cores.sh: needs two cores" >&2; exit 1; }
 rate() { python3 -c 'import json, sys; print(json.loads(sys.stdin.readline())["particle_steps_per_s"])'; }

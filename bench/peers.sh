@@ -76,6 +76,7 @@ note() { echo "peers.sh: $*" >&2; }
 BENCH=$SHARED_DIR/bench
 [ -f "$BENCH/gen_packing.py" ] || die "no $BENCH/gen_packing.py (set SHARED_DIR)"
 for p in $P; do case $p in settle|dense) ;; *) die "unknown problem '$p' (settle, dense)" ;; esac; done
+case $PIN in 0|1) ;; *) die "PIN must be 0 or 1, not '$PIN'" ;; esac
 for t in $TOOLS; do case $t in conedem|lammps|liggghts) ;; *) die "unknown tool '$t'" ;; esac; done
 has_tool() { case " $TOOLS " in *" $1 "*) return 0 ;; *) return 1 ;; esac; }
 
@@ -182,8 +183,10 @@ timed() {
   return $rc
 }
 
-# pin_prefix CORES: the taskset prefix of a one-core run of the current repeat ($PIN_CORE), else nothing
-pin_prefix() { [ "$1" = 1 ] && [ "$PIN" = 1 ] && echo "taskset -c $PIN_CORE"; true; }
+# pinned_core CORES: the core a run on CORES cores is pinned to in the current repeat ($PIN_CORE), or none
+pinned_core() { if [ "$1" = 1 ] && [ "$PIN" = 1 ]; then echo "$PIN_CORE"; else echo none; fi; }
+# pin_prefix CORES: the taskset prefix of such a run, else nothing
+pin_prefix() { local core; core=$(pinned_core "$1"); [ "$core" = none ] || echo "taskset -c $core"; }
 
 # run_peer TOOL PROBLEM N CORES LOG -> prints "loop=... wall=... rss_kb=... ..." or fails
 run_peer() {
@@ -245,7 +248,7 @@ note "$total runs: problems '$P', N '$N', S $S, cores '$CORES', repeats $R, tool
 # spell of the machine hits all tools alike instead of one tool's whole series.
 i=0
 for rep in $(seq 1 "$R"); do
-  PIN_CORE=$(( (rep - 1) % $(nproc) ))
+  PIN_CORE=$(( (rep - 1) % $(env -u OMP_NUM_THREADS nproc) ))  # (GNU nproc honours OMP_NUM_THREADS)
   for p in $P; do for n in $N; do for c in $CORES; do for tool in $TOOLS; do
     i=$((i + 1))
     log=$OUT_DIR/logs/${tool}_${p}_${n}_c${c}_r${rep}.log
@@ -256,9 +259,7 @@ for rep in $(seq 1 "$R"); do
       res=$(run_peer "$tool" "$p" "$n" "$c" "$log") && st=ok || st=fail
     fi
     [ "$st" = ok ] || res=""
-    pinned=none
-    [ "$c" = 1 ] && [ "$PIN" = 1 ] && pinned=$PIN_CORE
-    echo "run tool=$tool P=$p N=$n S=$S cores=$c rep=$rep pinned=$pinned status=$st $res log=logs/${log##*/}" >> "$RAW"
+    echo "run tool=$tool P=$p N=$n S=$S cores=$c rep=$rep pinned=$(pinned_core "$c") status=$st $res log=logs/${log##*/}" >> "$RAW"
     if [ "$st" = ok ]; then
       note "[$i/$total] $p N=$n cores=$c $tool: $(echo "$res" | grep -o 'loop=[^ ]*') s"
     else
