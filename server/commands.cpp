@@ -255,14 +255,15 @@ void print_median_rate(const std::string& problem, std::vector<double> rates, bo
 }
 
 int cmd_bench(int argc, char** argv) {
-  Args args(argc, argv, 2, {"n", "steps", "threads", "dump", "repeat", "config", "cache", "touch-test"},
+  Args args(argc, argv, 2, {"n", "steps", "threads", "dump", "repeat", "config", "cache", "touch-test", "bonded-contacts"},
             {"json", "fast", "paper-rate"});
   if (args.help() || args.positional().empty()) {
     std::printf(
         "usage: conedem bench settle|dense [--n N] [--steps S] [--threads T] [--repeat R] [--json] [--dump FILE]\n"
         "                                 [--touch-test auto|compact|branch]\n"
         "       conedem bench penetrate [--config FILE] [--n N] [--steps S] [--threads T] [--repeat R]\n"
-        "                               [--fast|--paper-rate] [--cache DIR] [--json]\n\n"
+        "                               [--fast|--paper-rate] [--cache DIR] [--bonded-contacts fused|separate]\n"
+        "                               [--json]\n\n"
         "settle, dense: a peer reference problem of the benchmark suite (same lattice and parameters\n"
         "as the LAMMPS and LIGGGHTS decks). penetrate: the bonded penetration model (default: the\n"
         "paper's best rectangular model, 0.12 x 0.12 x 0.20 m, pushed to 0.15 m at the paper's\n"
@@ -281,7 +282,11 @@ int cmd_bench(int argc, char** argv) {
         "               kept; results are the same with either)\n"
         "  --config F   penetrate: scenario (default: the built-in defaults, the paper's model)\n"
         "  --fast       penetrate: 0.03 m/s (the documented fast rate); --paper-rate: 0.01 m/s\n"
-        "  --cache DIR  penetrate: settled-sample cache (default out/bench/sample_cache)\n");
+        "  --cache DIR  penetrate: settled-sample cache (default out/bench/sample_cache)\n"
+        "  --bonded-contacts fused|separate\n"
+        "               penetrate: a bonded pair's contact law in the bond's lane of the sweep\n"
+        "               (default, fused) or through the touch test like any other pair (separate);\n"
+        "               the same law, results differ in their last bits\n");
     return args.help() ? 0 : 2;
   }
   const std::string problem = args.positional()[0];
@@ -300,6 +305,10 @@ int cmd_bench(int argc, char** argv) {
   if (touch_name == "compact") touch = TouchTest::kCompact;
   else if (touch_name == "branch") touch = TouchTest::kBranch;
   else if (touch_name != "auto") throw UsageError("--touch-test must be auto, compact or branch, not '" + touch_name + "'");
+  const std::string bonded_name = args.has("bonded-contacts") ? args.get("bonded-contacts") : std::string("fused");
+  if (bonded_name != "fused" && bonded_name != "separate")
+    throw UsageError("--bonded-contacts must be fused or separate, not '" + bonded_name + "'");
+  if (args.has("bonded-contacts") && !penetrate) throw UsageError("--bonded-contacts applies to penetrate only");
   if (penetrate) {
     Scenario s = args.has("config") ? load_scenario(args.get("config")) : Scenario{};
     apply_rate_flags(args, s);
@@ -314,7 +323,7 @@ int cmd_bench(int argc, char** argv) {
     const std::string cache = args.has("cache") ? args.get("cache") : std::string("out/bench/sample_cache");
     std::vector<double> rates;
     for (int r = 0; r < repeat; ++r) {
-      const json b = run_penetrate_bench(s, steps, threads, cache, touch);
+      const json b = run_penetrate_bench(s, steps, threads, cache, touch, bonded_name == "fused");
       rates.push_back(b["particle_steps_per_s"].get<double>());
       if (args.has("json")) {
         std::printf("%s\n", b.dump().c_str());

@@ -160,7 +160,7 @@ BenchResult run_bench(const std::string& problem, size_t n, long long steps, int
 }
 
 json run_penetrate_bench(Scenario s, long long steps, int threads, const std::string& cache_dir,
-                         TouchTest touch_test) {
+                         TouchTest touch_test, bool fuse_bonded_contacts) {
   s.threads = threads;
   validate_penetration(s);
   const auto t0 = std::chrono::steady_clock::now();
@@ -169,6 +169,7 @@ json run_penetrate_bench(Scenario s, long long steps, int threads, const std::st
   World w = load_or_prepare_sample(s, cache_dir, info, {}, nullptr, &cached);
   w.params.threads = threads;
   w.params.touch_test = touch_test;
+  w.fuse_bonded_contacts = fuse_bonded_contacts;
   const double surface = surface_height(w);
   const size_t n_bonds = install_layered_bonds(w, s, std::min(surface, s.container.height_m));
   const auto t1 = std::chrono::steady_clock::now();
@@ -197,6 +198,7 @@ json run_penetrate_bench(Scenario s, long long steps, int threads, const std::st
               {"sample_from_cache", cached},
               {"particle_steps_per_s", rate},
               {"touch_branch_fraction", run.steps > 0 ? static_cast<double>(w.touch_branch_steps() - branch0) / run.steps : 0.0},
+              {"bonded_contacts", fuse_bonded_contacts ? "fused" : "separate"},
               {"peak_rss_mb", rss_mb},
               {"bytes_per_particle", rss_mb * 1048576.0 / std::max(1.0, n)},
               {"n_bonds", n_bonds},

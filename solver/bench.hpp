@@ -34,8 +34,10 @@ BenchResult run_bench(const std::string& problem, size_t n, long long steps, int
 // missing; its time is `setup_s`), the layered bonds, then `steps` steps of the push timed
 // (all steps when <= 0). Besides the throughput it reports the stiffnesses in use, the step,
 // and the wall time the whole push to the target depth takes at the measured rate.
+// fuse_bonded_contacts: World::fuse_bonded_contacts (false: the bonded pairs' contacts through the
+// touch test, to compare the two forms).
 json run_penetrate_bench(Scenario s, long long steps, int threads, const std::string& cache_dir,
-                         TouchTest touch_test = TouchTest::kAuto);
+                         TouchTest touch_test = TouchTest::kAuto, bool fuse_bonded_contacts = true);
 double peak_rss_mb();
 double process_cpu_s();  // CPU time of the process so far (all threads)
 

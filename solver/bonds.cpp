@@ -103,6 +103,13 @@ namespace {
 // The Potyondy-Cundall law of World::bond_one on a batch: short branch-free loops over the
 // lanes that vectorise, every lane doing bond_one's IEEE operations in its order, so the
 // results are bit for bit those of one bond at a time (the tests compare the two).
+//
+// kContact: the lanes also carry the linear contact of the bonded pair (World::bond_block), the
+// law of pair_law on the bond's normal, contact point, relative velocity and spin, which are the
+// contact's too (the arms r - overlap / 2 are the bond's r + gap / 2); the contact force joins the
+// bond's before the torques. Lanes whose bond is broken (lawd 0) or fails now carry the contact
+// alone; lanes whose pair does not touch carry no contact and leave it no shear force.
+template <bool kContact, bool kNormalDash, bool kShearDash>
 CONEDEM_BOND_LAW_CLONES void bond_law(BondBatch& b, int m, double dt, double beta, bool mohr_coulomb) {
 #pragma omp simd
   for (int q = 0; q < m; ++q) {
@@ -142,6 +149,13 @@ CONEDEM_BOND_LAW_CLONES void bond_law(BondBatch& b, int m, double dt, double bet
     b.polar[q] = 0.5 * M_PI * rb * rb * rb * rb;
     b.spin[q] = 0.5 * lane_dot({wix + wjx, wiy + wjy, wiz + wjz}, n) * dt;
     b.fn[q] = b.fn[q] + b.kn[q] * area * vn * dt;
+    if constexpr (kContact) {
+      const double overlap = (b.ri[q] + b.rj[q]) - dist;
+      double fn_c = b.ckn[q] * overlap;
+      if constexpr (kNormalDash) fn_c -= b.ccn[q] * vn;
+      b.cov[q] = overlap;
+      b.cfn[q] = fn_c;
+    }
   }
   // The shear force and the bending moment turn with the bond plane, then take their increments.
 #pragma omp simd
@@ -158,6 +172,42 @@ CONEDEM_BOND_LAW_CLONES void bond_law(BondBatch& b, int m, double dt, double bet
     b.mbx[q] = mb.x - cb * b.wbx[q];
     b.mby[q] = mb.y - cb * b.wby[q];
     b.mbz[q] = mb.z - cb * b.wbz[q];
+  }
+  if constexpr (kContact) {
+    // The contact: stored shear force turned with the contact plane and incremented, Coulomb
+    // slip, the force on j (pair_law's operations).
+#pragma omp simd
+    for (int q = 0; q < m; ++q) {
+      const Lane3 n{b.dx[q], b.dy[q], b.dz[q]};
+      const Lane3 g = lane_turned_in_tangent_plane({b.csx[q], b.csy[q], b.csz[q]}, n, b.spin[q]);
+      const double ksdt = b.cks[q] * dt;
+      double gx = g.x - ksdt * b.vtx[q], gy = g.y - ksdt * b.vty[q], gz = g.z - ksdt * b.vtz[q];
+      const double fn = b.cfn[q];
+      const double fs_max = b.cmu[q] * std::abs(fn);
+      const double fs2 = (gx * gx + gy * gy) + gz * gz;
+      const bool slipping = fs2 > fs_max * fs_max;
+      const double cut = fs_max / std::sqrt(fs2);
+      const double cx = gx * cut, cy = gy * cut, cz = gz * cut;
+      gx = slipping ? cx : gx;
+      gy = slipping ? cy : gy;
+      gz = slipping ? cz : gz;
+      double fx = fn * n.x + gx, fy = fn * n.y + gy, fz = fn * n.z + gz;
+      if constexpr (kShearDash) {
+        const double cs = b.ccs[q];
+        const double ex = fx - cs * b.vtx[q], ey = fy - cs * b.vty[q], ez = fz - cs * b.vtz[q];
+        fx = slipping ? fx : ex;
+        fy = slipping ? fy : ey;
+        fz = slipping ? fz : ez;
+      }
+      const bool touching = b.chas[q] != 0.0 && b.cov[q] > 0.0;
+      b.csx[q] = touching ? gx : 0.0;
+      b.csy[q] = touching ? gy : 0.0;
+      b.csz[q] = touching ? gz : 0.0;
+      b.cfx[q] = touching ? fx : 0.0;
+      b.cfy[q] = touching ? fy : 0.0;
+      b.cfz[q] = touching ? fz : 0.0;
+      b.ctouch[q] = touching ? 1.0 : 0.0;
+    }
   }
   // The failure test, one loop per strength law (a branch on the law inside the loop kept it
   // scalar: more than half the law's time).
@@ -186,8 +236,17 @@ CONEDEM_BOND_LAW_CLONES void bond_law(BondBatch& b, int m, double dt, double bet
   for (int q = 0; q < m; ++q) {
     const double nx = b.dx[q], ny = b.dy[q], nz = b.dz[q];
     const double fn = b.fn[q], mt = b.mt[q];
-    const double fx = -fn * nx + b.fsx[q], fy = -fn * ny + b.fsy[q], fz = -fn * nz + b.fsz[q];
-    const double mx = mt * nx + b.mbx[q], my = mt * ny + b.mby[q], mz = mt * nz + b.mbz[q];
+    double fx = -fn * nx + b.fsx[q], fy = -fn * ny + b.fsy[q], fz = -fn * nz + b.fsz[q];
+    double mx = mt * nx + b.mbx[q], my = mt * ny + b.mby[q], mz = mt * nz + b.mbz[q];
+    if constexpr (kContact) {
+      const bool bond_on = b.lawd[q] != 0.0 && b.failed[q] == 0.0;
+      fx = (bond_on ? fx : 0.0) + b.cfx[q];
+      fy = (bond_on ? fy : 0.0) + b.cfy[q];
+      fz = (bond_on ? fz : 0.0) + b.cfz[q];
+      mx = bond_on ? mx : 0.0;
+      my = bond_on ? my : 0.0;
+      mz = bond_on ? mz : 0.0;
+    }
     const double aix = b.aix[q], aiy = b.aiy[q], aiz = b.aiz[q];
     const double ajx = b.ajx[q], ajy = b.ajy[q], ajz = b.ajz[q];
     b.out[0][q] = fx;
@@ -270,7 +329,7 @@ void run_bond_batches(World& w, BondBatch& b, size_t q0, size_t q1, BondAt bond_
   BondList& bl = w.bonds;
   auto run = [&](int m) {
     gather_bonds(b, m, bl, w.p);
-    bond_law(b, m, w.dt_s, bl.moment_factor, bl.mohr_coulomb);
+    bond_law<false, false, false>(b, m, w.dt_s, bl.moment_factor, bl.mohr_coulomb);
     for (int q = 0; q < m; ++q)
       if (commit_bond(b, q, bl, static_cast<size_t>(b.bond[q]))) loads(q);
   };
@@ -299,6 +358,7 @@ void World::bond_range(size_t k0, size_t k1, double* const out) {
       });
 }
 
+template <bool kNormalDash, bool kShearDash>
 void World::bond_block(int t, int32_t i0, int32_t i1) {
   const int32_t q0 = bb_first_[i0], q1 = bb_first_[i1];
   if (q0 == q1) return;
@@ -306,21 +366,95 @@ void World::bond_block(int t, int32_t i0, int32_t i1) {
   BondBatch& b = sc.bond_batch[0];
   Vec3* const force = p.force.data();
   Vec3* const torque = p.torque.data();
+  Vec3* const shear = contacts.shear.data();
+  uint8_t* const flag = c_flag_.data();
   const ForceSink sink{force, torque, sc.spill.data(), parts_[t].end};
-  run_bond_batches(
-      *this, b, q0, q1, [&](size_t q) { return bond_by_i_[q]; },
-      [&](int q) {
-        // i is owned by this partition (the block's particle); j may lie beyond it.
-        // Scalars, not Vec3 temporaries (see ForceSink::add).
-        const int32_t i = b.pi[q], j = b.pj[q];
-        const double fx = b.out[0][q], fy = b.out[1][q], fz = b.out[2][q];
-        double* const fi = force[i].data();
-        double* const ti = torque[i].data();
-        const double f0 = fi[0], f1 = fi[1], f2 = fi[2], t0 = ti[0], t1 = ti[1], t2 = ti[2];
-        fi[0] = f0 - fx, fi[1] = f1 - fy, fi[2] = f2 - fz;
-        ti[0] = t0 + b.out[3][q], ti[1] = t1 + b.out[4][q], ti[2] = t2 + b.out[5][q];
-        sink.add(j, fx, fy, fz, b.out[6][q], b.out[7][q], b.out[8][q]);
-      });
+  const bool fused = routed_;
+  auto run = [&](const int m) {
+    gather_bonds(b, m, bonds, p);
+    if (fused) {
+      // The bonded pairs' contacts in the same lanes: their stored shear forces and properties.
+      for (int q = 0; q < m; ++q) {
+        const int32_t k = b.contact[q];
+        b.cidx[q] = k < 0 ? 0 : k;
+        b.chas[q] = k < 0 ? 0.0 : 1.0;
+        b.lawd[q] = b.law[q] ? 1.0 : 0.0;
+      }
+      gather_rows3(shear->data(), b.cidx, m, b.csx, b.csy, b.csz);
+      const uint16_t* const material = p.material.data();
+      if (!uniform_material_)
+        for (int q = 0; q < m; ++q) {
+          const PairProps& pp = pair_props_[material[b.pi[q]] * n_materials_ + material[b.pj[q]]];
+          b.ckn[q] = pp.kn;
+          b.cks[q] = pp.ks;
+          b.cmu[q] = pp.mu;
+        }
+      if constexpr (kNormalDash || kShearDash) {
+        const double zeta_n = params.damping_normal_ratio, zeta_s = params.damping_shear_ratio;
+        const double cn_pp = params.dashpot_normal_pp_n_s_m;
+        const bool need_meff = kShearDash || !(cn_pp > 0.0);
+        for (int q = 0; q < m; ++q) {
+          const int32_t i = b.pi[q], j = b.pj[q];
+          const double m_eff = need_meff ? 1.0 / (p.inv_mass[i] + p.inv_mass[j]) : 0.0;
+          if constexpr (kNormalDash) b.ccn[q] = cn_pp > 0.0 ? cn_pp : 2.0 * zeta_n * std::sqrt(m_eff * b.ckn[q]);
+          if constexpr (kShearDash) b.ccs[q] = 2.0 * zeta_s * std::sqrt(m_eff * b.cks[q]);
+        }
+      }
+      bond_law<true, kNormalDash, kShearDash>(b, m, dt_s, bonds.moment_factor, bonds.mohr_coulomb);
+      // Branch-free (about one bonded pair in five does not touch, at random): every lane with a
+      // pair writes its shear force back (zero where it does not touch) and its flag; a lane
+      // without one writes into a dummy.
+      double dummy[3];
+      uint8_t dummy_flag;
+      for (int q = 0; q < m; ++q) {
+        const int32_t k = b.contact[q];
+        double* const sh = k >= 0 ? shear[k].data() : dummy;
+        uint8_t* const fl = k >= 0 ? flag + k : &dummy_flag;
+        sh[0] = b.csx[q], sh[1] = b.csy[q], sh[2] = b.csz[q];
+        *fl = static_cast<uint8_t>(b.ctouch[q] != 0.0);
+      }
+    } else {
+      bond_law<false, false, false>(b, m, dt_s, bonds.moment_factor, bonds.mohr_coulomb);
+    }
+    for (int q = 0; q < m; ++q) {
+      // i is owned by this partition (the block's particle); j may lie beyond it. The lane's
+      // loads are the bond's and its pair's contact together (the law summed them). Scalars,
+      // not Vec3 temporaries (see ForceSink::add).
+      const bool holds = b.law[q] && commit_bond(b, q, bonds, static_cast<size_t>(b.bond[q]));
+      if (!holds && !(fused && b.ctouch[q] != 0.0)) continue;
+      const int32_t i = b.pi[q], j = b.pj[q];
+      const double fx = b.out[0][q], fy = b.out[1][q], fz = b.out[2][q];
+      double* const fi = force[i].data();
+      double* const ti = torque[i].data();
+      const double f0 = fi[0], f1 = fi[1], f2 = fi[2], t0 = ti[0], t1 = ti[1], t2 = ti[2];
+      fi[0] = f0 - fx, fi[1] = f1 - fy, fi[2] = f2 - fz;
+      ti[0] = t0 + b.out[3][q], ti[1] = t1 + b.out[4][q], ti[2] = t2 + b.out[5][q];
+      sink.add(j, fx, fy, fz, b.out[6][q], b.out[7][q], b.out[8][q]);
+    }
+  };
+  // A lane per intact bond, and with fused contacts per broken bond whose pair is a candidate
+  // (its contact goes on in the bond's lane, without the bond law).
+  const int32_t* const route = bond_contact_.data();
+  int m = 0;
+  for (int32_t q = q0; q < q1; ++q) {
+    const int32_t kb = bond_by_i_[q];
+    const uint8_t intact = bonds.state[kb] == kBondIntact;
+    const int32_t kc = fused ? route[q] : -1;
+    b.bond[m] = kb;
+    b.law[m] = intact;
+    b.contact[m] = kc;
+    m += intact | (kc >= 0);
+    if (m == BondBatch::kSize) {
+      run(m);
+      m = 0;
+    }
+  }
+  if (m > 0) run(m);
 }
+
+template void World::bond_block<false, false>(int, int32_t, int32_t);
+template void World::bond_block<false, true>(int, int32_t, int32_t);
+template void World::bond_block<true, false>(int, int32_t, int32_t);
+template void World::bond_block<true, true>(int, int32_t, int32_t);
 
 }  // namespace conedem

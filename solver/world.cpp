@@ -378,6 +378,37 @@ void World::plan_lists() {
     ++bond_count_[bonds.j[k]];
   }
   planned_bonds_ = nb;
+  // Fused bonded contacts: each bond's pair found among i's candidates (a short run), one bond
+  // per pair; the touch test then skips those pairs.
+  planned_fuse_ = fuse_bonded_contacts;
+  routed_ = false;
+  bond_contact_.assign(nb, -1);
+  if (fuse_bonded_contacts && !extras_ && nb > 0) {
+    routed_pair_.assign(nc, 0);
+    for (size_t q = 0; q < nb; ++q) {
+      const int32_t b = bond_by_i_[q], a = bonds.i[b], c = bonds.j[b];
+      if (a >= c) continue;
+      for (int32_t k = c_first_[a]; k < c_first_[a + 1]; ++k)
+        if (contacts.j[k] == c) {
+          if (!routed_pair_[k]) {
+            routed_pair_[k] = 1;
+            bond_contact_[q] = k;
+            routed_ = true;
+          }
+          break;
+        }
+    }
+  }
+  if (routed_) {
+    free_first_.assign(static_cast<size_t>(n) + 1, 0);
+    free_k_.clear();
+    free_k_.reserve(nc);
+    for (int32_t i = 0; i < n; ++i) {
+      for (int32_t k = c_first_[i]; k < c_first_[i + 1]; ++k)
+        if (!routed_pair_[k]) free_k_.push_back(k);
+      free_first_[i + 1] = static_cast<int32_t>(free_k_.size());
+    }
+  }
 }
 
 void World::plan(bool structure) {
@@ -453,6 +484,10 @@ void World::plan(bool structure) {
       std::fill(pb.kn, pb.kn + PairBatch::kSize, pp.kn);
       std::fill(pb.ks, pb.ks + PairBatch::kSize, pp.ks);
       std::fill(pb.mu, pb.mu + PairBatch::kSize, pp.mu);
+      BondBatch& bb = sc.bond_batch[0];  // the bonded pairs' contacts (fused_bonded_contacts)
+      std::fill(bb.ckn, bb.ckn + BondBatch::kSize, pp.kn);
+      std::fill(bb.cks, bb.cks + BondBatch::kSize, pp.ks);
+      std::fill(bb.cmu, bb.cmu + BondBatch::kSize, pp.mu);
     }
     sc.wall_force.resize(walls.size());
     sc.wall_normal.resize(walls.size());
@@ -475,6 +510,30 @@ void World::plan_walls() {
   }
 }
 
+
+template <bool kNormalDash, bool kShearDash>
+void World::contact_law(PairBatch& pb, const int nq) {
+  const uint16_t* const material = p.material.data();
+  if (!uniform_material_)
+    for (int q = 0; q < nq; ++q) {
+      const PairProps& pp = pair_props_[material[pb.first[q]] * n_materials_ + material[pb.second[q]]];
+      pb.kn[q] = pp.kn;
+      pb.ks[q] = pp.ks;
+      pb.mu[q] = pp.mu;
+    }
+  if constexpr (kNormalDash || kShearDash) {
+    const double zeta_n = params.damping_normal_ratio, zeta_s = params.damping_shear_ratio;
+    const double cn_pp = params.dashpot_normal_pp_n_s_m;
+    const bool need_meff = kShearDash || !(cn_pp > 0.0);
+    for (int q = 0; q < nq; ++q) {
+      const int32_t i = pb.first[q], j = pb.second[q];
+      const double m_eff = need_meff ? 1.0 / (p.inv_mass[i] + p.inv_mass[j]) : 0.0;
+      if constexpr (kNormalDash) pb.cn[q] = cn_pp > 0.0 ? cn_pp : 2.0 * zeta_n * std::sqrt(m_eff * pb.kn[q]);
+      if constexpr (kShearDash) pb.cs[q] = 2.0 * zeta_s * std::sqrt(m_eff * pb.ks[q]);
+    }
+  }
+  pair_law<kNormalDash, kShearDash>(pb, nq, dt_s);
+}
 
 template <bool kNormalDash, bool kShearDash, bool kExtras>
 void World::sweep_partition(int t) {
@@ -502,7 +561,7 @@ void World::sweep_partition(int t) {
 
   const double dt = dt_s;
   const double zeta_n = params.damping_normal_ratio, zeta_s = params.damping_shear_ratio;
-  const double cn_pp = params.dashpot_normal_pp_n_s_m, cn_pw = params.dashpot_normal_pw_n_s_m;
+  const double cn_pw = params.dashpot_normal_pw_n_s_m;
 
   int32_t zeroed = pl.begin;  // force and torque of owned particles below this are initialised
   size_t wp = pl.wall_begin;
@@ -539,23 +598,7 @@ void World::sweep_partition(int t) {
       gather_rows3(angvel->data(), bi, nq, pb.wix, pb.wiy, pb.wiz);
       gather_rows3(angvel->data(), bj, nq, pb.wjx, pb.wjy, pb.wjz);
       gather_rows3(shear->data(), bk, nq, pb.sx, pb.sy, pb.sz);
-      if (!uniform_material_)
-        for (int q = 0; q < nq; ++q) {
-          const PairProps& pp = pair_props_[material[bi[q]] * n_materials_ + material[bj[q]]];
-          pb.kn[q] = pp.kn;
-          pb.ks[q] = pp.ks;
-          pb.mu[q] = pp.mu;
-        }
-      if constexpr (kNormalDash || kShearDash) {
-        const bool need_meff = kShearDash || !(cn_pp > 0.0);
-        for (int q = 0; q < nq; ++q) {
-          const int32_t i = bi[q], j = bj[q];
-          const double m_eff = need_meff ? 1.0 / (p.inv_mass[i] + p.inv_mass[j]) : 0.0;
-          if constexpr (kNormalDash) pb.cn[q] = cn_pp > 0.0 ? cn_pp : 2.0 * zeta_n * std::sqrt(m_eff * pb.kn[q]);
-          if constexpr (kShearDash) pb.cs[q] = 2.0 * zeta_s * std::sqrt(m_eff * pb.ks[q]);
-        }
-      }
-      pair_law<kNormalDash, kShearDash>(pb, nq, dt);
+      contact_law<kNormalDash, kShearDash>(pb, nq);
       if constexpr (!kExtras) {
         if (kAvx2) {
           // With the touch test's branch (a packing whose pattern the predictor learns) particle
@@ -627,12 +670,17 @@ void World::sweep_partition(int t) {
     // just computed; a separated pair loses its history. Two forms with the same outcome
     // (WorldParams::touch_test): a branch-free compaction that writes every candidate and keeps
     // the touching ones, or a branch that writes only those.
-    auto touch_test = [&](auto branch) {
+    // With fused bonded contacts the test runs over the pairs without a bond (free_k_).
+    auto touch_test = [&](auto branch, auto free_only) {
       int m = 0;
+      const int32_t* const first = decltype(free_only)::value ? free_first_.data() : c_first_.data();
+      const int32_t* const free_k = free_k_.data();
       for (int32_t i = i0; i < i1; ++i) {
         const Vec3 xi = pos[i];
         const double ri = radius[i];
-        for (int32_t k = c_first_[i], k1 = c_first_[i + 1]; k < k1; ++k) {
+        for (int32_t e = first[i], e1 = first[i + 1]; e < e1; ++e) {
+          int32_t k = e;
+          if constexpr (decltype(free_only)::value) k = free_k[e];
           const int32_t j = cj[k];
           const double rj = radius[j];
           const double rsum = ri + rj;
@@ -663,10 +711,15 @@ void World::sweep_partition(int t) {
       }
       if (m > 0) contact_batch(m);
     };
-    if (touch_branch_) touch_test(std::true_type{});
-    else touch_test(std::false_type{});
+    if (routed_) {
+      if (touch_branch_) touch_test(std::true_type{}, std::true_type{});
+      else touch_test(std::false_type{}, std::true_type{});
+    } else {
+      if (touch_branch_) touch_test(std::true_type{}, std::false_type{});
+      else touch_test(std::false_type{}, std::false_type{});
+    }
     // The block's bonds, while its particles and their neighbours are in cache.
-    bond_block(t, i0, i1);
+    bond_block<kNormalDash, kShearDash>(t, i0, i1);
 
     // Walls touching the block's particles (always owned).
     for (; wp < pl.wall_end && wall_contacts.particle[wp] < i1; ++wp) {
@@ -1019,7 +1072,7 @@ void World::step() {
   // Work changes as contacts form and break: re-balance the partitions now and then (a
   // deterministic function of the state, so runs repeat bit for bit).
   if (params.threads > 1 && step_index % kRebalanceSteps == 0) bounds_valid_ = false;
-  const bool structure_stale = need_plan_ || bonds.size() != planned_bonds_ ||
+  const bool structure_stale = need_plan_ || bonds.size() != planned_bonds_ || fuse_bonded_contacts != planned_fuse_ ||
                                parts_.size() != static_cast<size_t>(std::max(1, params.threads)) ||
                                c_first_.size() != p.size() + 1 || scratch_.empty() ||
                                scratch_[0].wall_force.size() != walls.size();

@@ -168,6 +168,16 @@ class World {
   // renumbers the particles, so leave it 0 when holding particle indices across steps. Saved in
   // the checkpoint.
   int sort_every_rebuilds = 0;
+  // The linear contact of a bonded pair runs inside the bond law, in the bond's lane of the sweep
+  // (the bond's normal, contact point, relative velocity and spin are the contact's too, and its
+  // force joins the bond's before the torques and the loads onto the particles), instead of
+  // through the touch test and a contact batch of its own: on a bonded sample the bonded pairs
+  // are most of the candidates and nearly all of the touching pairs. The same law on the same
+  // pairs; only rounding differs (the arms and the sums in another order), so results move in
+  // their last bits. Off: every candidate pair takes the touch test (the form before; used to
+  // compare the two). Not saved in checkpoints. Pairs with rolling resistance or suction always
+  // take the touch test.
+  bool fuse_bonded_contacts = true;
   double total_mass() const;
   // Install parallel bonds between all pairs whose surface gap is below `gap_m`. `layer_of`
   // maps the bond's midpoint to its layer index in bonds.props. Returns the number installed.
@@ -231,7 +241,13 @@ class World {
   void integrate_range_avx2(int t, int32_t i0, int32_t i1, bool add_spill);  // the same, AVX2 rows
   // The bond law on the intact bonds whose first particle lies in [i0, i1) (partition t's block),
   // their loads added to the particles as the contact pairs' are.
+  // With fused bonded contacts (routed_) the lanes also run the linear contact of the bonded pair.
+  template <bool kNormalDash, bool kShearDash>
   void bond_block(int t, int32_t i0, int32_t i1);
+  // The contact law on a filled batch: the pair properties (unless one material holds them),
+  // the dashpots, then pair_law.
+  template <bool kNormalDash, bool kShearDash>
+  void contact_law(PairBatch& pb, int nq);
   void force_sweep();
   bool choose_touch_test();  // this step's touch test; true when the probe times its sweep
   void plan(bool structure = true);  // structure: the lists by particle too (plan_lists), else the partitions only
@@ -271,6 +287,13 @@ class World {
   std::vector<int32_t> bb_first_;
   std::vector<int32_t> bond_by_i_;
   size_t planned_bonds_ = 0;
+  // Fused bonded contacts: bond_contact_[q] is the contact-list index of bond bond_by_i_[q]'s pair
+  // (-1: not a candidate), and the touch test runs over the other candidates only, by particle
+  // free_k_[free_first_[i] .. free_first_[i+1]) (contact-list indices, ascending).
+  bool routed_ = false;
+  bool planned_fuse_ = false;
+  std::vector<int32_t> bond_contact_, free_first_, free_k_;
+  std::vector<uint8_t> routed_pair_;
   std::vector<int32_t> part_bounds_;   // T + 1 partition boundaries (saved: restarts repeat them)
   std::vector<PartitionPlan> parts_;
   std::vector<PartitionScratch> scratch_;

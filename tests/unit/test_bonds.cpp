@@ -353,3 +353,92 @@ TEST_CASE("a loaded bonded sample on two threads repeats and restarts bit for bi
   CHECK(resumed.state_hash() == a.state_hash());
   CHECK(resumed.bonds.counts().intact == c.intact);
 }
+
+TEST_CASE("a bonded pair pressed and sheared: bond and linear contact act in parallel, fused or not",
+          "[bonds][analytic][fused]") {
+  // Bond kn = ks = 4e10 Pa/m over A = pi R^2, contact kn = ks = 1e6 N/m (2e6 in series with 2e6).
+  // Pressed by delta the pair pushes back with kn_b A delta (the bond, incremental) + kn_c delta (the
+  // contact, from the overlap); sheared by u below the contact's slip limit, -(ks_b A + ks_c) u.
+  // The fused form runs the contact in the bond's lane, the separate one through the touch test.
+  const double kn_c = 1e6, ks_c = 1e6, v = 1e-3, dt = 1e-6;
+  for (const bool fused : {true, false}) {
+    CAPTURE(fused);
+    World w = bonded_pair(props(4e10, 4e10, 1e12, 1e12), dt);
+    w.fuse_bonded_contacts = fused;
+    w.p.vel[1] = Vec3(-v, 0, 0);
+    for (int s = 0; s < 10000; ++s) {  // delta grows to 1e-5 m
+      const double overlap = 2 * kR - (w.p.pos[1].x() - w.p.pos[0].x());
+      w.step();
+      // The bond's own part from its stored force, the contact's from the overlap: each once.
+      REQUIRE(w.p.force[1].x() == Approx(-w.bonds.fn[0] + (overlap > 0 ? kn_c * overlap : 0.0)).epsilon(1e-12));
+    }
+    const double delta = 2 * kR - (w.p.pos[1].x() - w.p.pos[0].x());
+    CHECK(delta == Approx(1e-5).epsilon(1e-9));
+    CHECK(w.p.force[1].x() == Approx((4e10 * kArea + kn_c) * delta).epsilon(2e-4));
+    // Shear by u = 2e-6 m (the contact would slip at 0.5 kn_c delta / ks_c = 5e-6 m).
+    w.p.vel[1] = Vec3(0, v, 0);
+    w.run(2000);
+    const double u = w.p.pos[1].y() - w.p.pos[0].y();
+    CHECK(u == Approx(2e-6).epsilon(1e-9));
+    CHECK(w.p.force[1].y() == Approx(-(4e10 * kArea + ks_c) * u).epsilon(2e-3));
+    REQUIRE(w.contacts.size() == 1);
+    CHECK(w.contacts.shear[0].y() == Approx(-ks_c * u).epsilon(2e-3));  // the contact's history alone
+    CHECK(w.bonds.state[0] == kBondIntact);
+    // Pulled apart: the contact lets go and forgets its shear force, the bond holds the pair.
+    w.p.vel[1] = Vec3(v, 0, 0);
+    w.run(20000);
+    CHECK(2 * kR - (w.p.pos[1].x() - w.p.pos[0].x()) < 0.0);
+    CHECK(w.contacts.shear[0].norm() == 0.0);
+    const Vec3 n = (w.p.pos[1] - w.p.pos[0]).normalized();
+    CHECK((w.p.force[1] - (-w.bonds.fn[0] * n + w.bonds.fs[0])).norm() < 1e-9 * w.p.force[1].norm());
+  }
+}
+
+TEST_CASE("bonded contacts fused into the bond lanes follow the separate form to rounding", "[bonds][fused]") {
+  // A loaded bonded sample (1210 particles, two partitions) stirred and run both ways: the same
+  // law on the same pairs, only the order of each particle's sums differs, so the states agree to
+  // rounding (the run is short enough that the differences do not grow to the packing's scale).
+  Scenario s;
+  s.threads = 2;
+  s.container.side_m = 0.05;
+  s.container.height_m = 0.06;
+  World base = make_world(s);
+  for (int k = 0; k < 10; ++k)
+    for (int iy = 0; iy < 11; ++iy)
+      for (int ix = 0; ix < 11; ++ix)
+        base.add_particle(Vec3(-0.02 + 0.004 * ix, -0.02 + 0.004 * iy, 0.002 + 0.004 * k), 0.002, 2650, 0);
+  base.bonds.props.push_back(BondLayerProps{});
+  base.install_bonds(1e-4, 1.0, [](const Vec3&) { return uint8_t{0}; });
+  std::mt19937_64 gen(5);
+  std::uniform_real_distribution<double> u(-0.05, 0.05);
+  for (auto& v : base.p.vel) v = Vec3(u(gen), u(gen), u(gen));
+  World fused = base, separate = base;
+  separate.fuse_bonded_contacts = false;
+  auto max_differences = [&](double& dx, double& df_over_f) {
+    double max_force = 0.0, df = 0.0;
+    dx = 0.0;
+    for (size_t i = 0; i < base.p.size(); ++i) {
+      dx = std::max(dx, (fused.p.pos[i] - separate.p.pos[i]).norm());
+      max_force = std::max(max_force, separate.p.force[i].norm());
+      df = std::max(df, (fused.p.force[i] - separate.p.force[i]).norm());
+    }
+    df_over_f = df / max_force;
+  };
+  double dx, df_over_f;
+  fused.step();
+  separate.step();
+  max_differences(dx, df_over_f);
+  CHECK(df_over_f < 1e-13);  // one step: rounding (measured 1.1e-16)
+  fused.run(199);
+  separate.run(199);
+  max_differences(dx, df_over_f);
+  // 200 steps: measured 2.6e-16 m. Later the rounding differences grow (a contact's slip or touch
+  // decision at its threshold flips: at 300 steps forces differ by about 1 % where positions still
+  // agree to 4e-12 m), as between any two summation orders of a chaotic packing.
+  CHECK(dx < 1e-13);
+  size_t touching = 0;
+  for (size_t k = 0; k < fused.contacts.size(); ++k) touching += fused.contacts.shear[k].norm() > 0.0;
+  CHECK(touching > 100);  // contacts with shear history: the fused lanes ran them
+  CHECK(fused.bonds.counts().intact == separate.bonds.counts().intact);
+  CHECK(fused.state_hash() != separate.state_hash());  // two forms indeed (sums in another order)
+}
