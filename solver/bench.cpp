@@ -184,6 +184,14 @@ json run_penetrate_bench(Scenario s, long long steps, int threads, const std::st
   // The whole push at the rate measured: depth / (velocity dt) steps.
   const double steps_full = s.penetration.depth_m / (s.penetration.velocity_m_s * run.dt_s);
   const double depth_reached = run.samples.empty() ? 0.0 : run.samples.back().depth_m;
+  // The push's mean and largest cone index, to compare forms of the same physics (a whole push
+  // with --steps 0 gives the profile's scale).
+  double ci_sum = 0.0, ci_max = 0.0;
+  for (const auto& smp : run.samples) {
+    ci_sum += smp.ci_mpa;
+    ci_max = std::max(ci_max, smp.ci_mpa);
+  }
+  const double ci_mean = run.samples.empty() ? 0.0 : ci_sum / static_cast<double>(run.samples.size());
   const double rss_mb = peak_rss_mb();
   json layers = json::array();
   for (const auto& l : s.layers)
@@ -207,6 +215,8 @@ json run_penetrate_bench(Scenario s, long long steps, int threads, const std::st
               {"velocity_m_s", s.penetration.velocity_m_s},
               {"depth_m", s.penetration.depth_m},
               {"depth_reached_m", depth_reached},
+              {"ci_mean_mpa", ci_mean},
+              {"ci_max_mpa", ci_max},
               {"steps_full_push", steps_full},
               {"projected_full_push_wall_s", rate > 0 ? steps_full * n / rate : 0.0},
               {"container", {{"shape", s.container.shape}, {"side_m", s.container.side_m}, {"height_m", s.container.height_m}}},
