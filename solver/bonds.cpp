@@ -181,24 +181,11 @@ CONEDEM_BOND_LAW_CLONES void bond_law(BondBatch& b, int m, double dt, double bet
       const Lane3 n{b.dx[q], b.dy[q], b.dz[q]};
       const Lane3 g = lane_turned_in_tangent_plane({b.csx[q], b.csy[q], b.csz[q]}, n, b.spin[q]);
       const double ksdt = b.cks[q] * dt;
-      double gx = g.x - ksdt * b.vtx[q], gy = g.y - ksdt * b.vty[q], gz = g.z - ksdt * b.vtz[q];
-      const double fn = b.cfn[q];
-      const double fs_max = b.cmu[q] * std::abs(fn);
-      const double fs2 = (gx * gx + gy * gy) + gz * gz;
-      const bool slipping = fs2 > fs_max * fs_max;
-      const double cut = fs_max / std::sqrt(fs2);
-      const double cx = gx * cut, cy = gy * cut, cz = gz * cut;
-      gx = slipping ? cx : gx;
-      gy = slipping ? cy : gy;
-      gz = slipping ? cz : gz;
-      double fx = fn * n.x + gx, fy = fn * n.y + gy, fz = fn * n.z + gz;
-      if constexpr (kShearDash) {
-        const double cs = b.ccs[q];
-        const double ex = fx - cs * b.vtx[q], ey = fy - cs * b.vty[q], ez = fz - cs * b.vtz[q];
-        fx = slipping ? fx : ex;
-        fy = slipping ? fy : ey;
-        fz = slipping ? fz : ez;
-      }
+      const Lane3 vt{b.vtx[q], b.vty[q], b.vtz[q]};
+      const LaneContactForce c = lane_coulomb_contact<kShearDash>(
+          {g.x - ksdt * vt.x, g.y - ksdt * vt.y, g.z - ksdt * vt.z}, n, b.cfn[q], b.cmu[q], vt, kShearDash ? b.ccs[q] : 0.0);
+      const double gx = c.shear.x, gy = c.shear.y, gz = c.shear.z;
+      const double fx = c.force.x, fy = c.force.y, fz = c.force.z;
       const bool touching = b.chas[q] != 0.0 && b.cov[q] > 0.0;
       b.csx[q] = touching ? gx : 0.0;
       b.csy[q] = touching ? gy : 0.0;
@@ -381,25 +368,7 @@ void World::bond_block(int t, int32_t i0, int32_t i1) {
         b.lawd[q] = b.law[q] ? 1.0 : 0.0;
       }
       gather_rows3(shear->data(), b.cidx, m, b.csx, b.csy, b.csz);
-      const uint16_t* const material = p.material.data();
-      if (!uniform_material_)
-        for (int q = 0; q < m; ++q) {
-          const PairProps& pp = pair_props_[material[b.pi[q]] * n_materials_ + material[b.pj[q]]];
-          b.ckn[q] = pp.kn;
-          b.cks[q] = pp.ks;
-          b.cmu[q] = pp.mu;
-        }
-      if constexpr (kNormalDash || kShearDash) {
-        const double zeta_n = params.damping_normal_ratio, zeta_s = params.damping_shear_ratio;
-        const double cn_pp = params.dashpot_normal_pp_n_s_m;
-        const bool need_meff = kShearDash || !(cn_pp > 0.0);
-        for (int q = 0; q < m; ++q) {
-          const int32_t i = b.pi[q], j = b.pj[q];
-          const double m_eff = need_meff ? 1.0 / (p.inv_mass[i] + p.inv_mass[j]) : 0.0;
-          if constexpr (kNormalDash) b.ccn[q] = cn_pp > 0.0 ? cn_pp : 2.0 * zeta_n * std::sqrt(m_eff * b.ckn[q]);
-          if constexpr (kShearDash) b.ccs[q] = 2.0 * zeta_s * std::sqrt(m_eff * b.cks[q]);
-        }
-      }
+      contact_props<kNormalDash, kShearDash>(b.pi, b.pj, m, b.ckn, b.cks, b.cmu, b.ccn, b.ccs);
       bond_law<true, kNormalDash, kShearDash>(b, m, dt_s, bonds.moment_factor, bonds.mohr_coulomb);
       // Branch-free (about one bonded pair in five does not touch, at random): every lane with a
       // pair writes its shear force back (zero where it does not touch) and its flag; a lane

@@ -57,4 +57,32 @@ inline Lane3 lane_turned_in_tangent_plane(const Lane3& v, const Lane3& n, double
           rotate ? (rescale ? r.z * keep : r.z) : v.z};
 }
 
+// The linear contact's Coulomb slip and force, branch-free: the turned and incremented shear
+// force g capped at mu |fn| (returned in `shear`), and the force on j, fn n + g, less the shear
+// dashpot cs v_t while the pair sticks (kShearDash). pair_law's and the fused bond law's lanes.
+struct LaneContactForce {
+  Lane3 shear, force;
+};
+
+template <bool kShearDash>
+inline LaneContactForce lane_coulomb_contact(Lane3 g, const Lane3& n, double fn, double mu, const Lane3& vt,
+                                             double cs) {
+  const double fs_max = mu * std::abs(fn);
+  const double fs2 = (g.x * g.x + g.y * g.y) + g.z * g.z;
+  const bool slipping = fs2 > fs_max * fs_max;
+  const double cut = fs_max / std::sqrt(fs2);
+  const double cx = g.x * cut, cy = g.y * cut, cz = g.z * cut;
+  g.x = slipping ? cx : g.x;
+  g.y = slipping ? cy : g.y;
+  g.z = slipping ? cz : g.z;
+  Lane3 f{fn * n.x + g.x, fn * n.y + g.y, fn * n.z + g.z};
+  if constexpr (kShearDash) {
+    const double ex = f.x - cs * vt.x, ey = f.y - cs * vt.y, ez = f.z - cs * vt.z;
+    f.x = slipping ? f.x : ex;
+    f.y = slipping ? f.y : ey;
+    f.z = slipping ? f.z : ez;
+  }
+  return {g, f};
+}
+
 }  // namespace conedem

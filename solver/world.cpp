@@ -87,30 +87,15 @@ CONEDEM_PAIR_LAW_CLONES void pair_law(PairBatch& b, int m, double dt) {
   // Coulomb slip and the contact force.
 #pragma omp simd
   for (int q = 0; q < m; ++q) {
-    double gx = b.sx[q], gy = b.sy[q], gz = b.sz[q];
-    const double fn = b.fn[q];
-    const double fs_max = b.mu[q] * std::abs(fn);
-    const double fs2 = (gx * gx + gy * gy) + gz * gz;
-    const bool slipping = fs2 > fs_max * fs_max;
-    const double cut = fs_max / std::sqrt(fs2);
-    const double cx = gx * cut, cy = gy * cut, cz = gz * cut;
-    gx = slipping ? cx : gx;
-    gy = slipping ? cy : gy;
-    gz = slipping ? cz : gz;
-    b.sx[q] = gx;
-    b.sy[q] = gy;
-    b.sz[q] = gz;
-    double fx = fn * b.dx[q] + gx, fy = fn * b.dy[q] + gy, fz = fn * b.dz[q] + gz;
-    if constexpr (kShearDash) {
-      const double cs = b.cs[q];
-      const double ex = fx - cs * b.vtx[q], ey = fy - cs * b.vty[q], ez = fz - cs * b.vtz[q];
-      fx = slipping ? fx : ex;
-      fy = slipping ? fy : ey;
-      fz = slipping ? fz : ez;
-    }
-    b.fx[q] = fx;
-    b.fy[q] = fy;
-    b.fz[q] = fz;
+    const LaneContactForce c = lane_coulomb_contact<kShearDash>({b.sx[q], b.sy[q], b.sz[q]}, {b.dx[q], b.dy[q], b.dz[q]},
+                                                                b.fn[q], b.mu[q], {b.vtx[q], b.vty[q], b.vtz[q]},
+                                                                kShearDash ? b.cs[q] : 0.0);
+    b.sx[q] = c.shear.x;
+    b.sy[q] = c.shear.y;
+    b.sz[q] = c.shear.z;
+    b.fx[q] = c.force.x;
+    b.fy[q] = c.force.y;
+    b.fz[q] = c.force.z;
   }
   // Torques: arm_i x f on i (subtracted), arm_j x f on j.
 #pragma omp simd
@@ -512,26 +497,41 @@ void World::plan_walls() {
 
 
 template <bool kNormalDash, bool kShearDash>
-void World::contact_law(PairBatch& pb, const int nq) {
+void World::contact_props(const int32_t* first, const int32_t* second, const int n, double* kn, double* ks,
+                          double* mu, double* cn, double* cs) const {
   const uint16_t* const material = p.material.data();
   if (!uniform_material_)
-    for (int q = 0; q < nq; ++q) {
-      const PairProps& pp = pair_props_[material[pb.first[q]] * n_materials_ + material[pb.second[q]]];
-      pb.kn[q] = pp.kn;
-      pb.ks[q] = pp.ks;
-      pb.mu[q] = pp.mu;
+    for (int q = 0; q < n; ++q) {
+      const PairProps& pp = pair_props_[material[first[q]] * n_materials_ + material[second[q]]];
+      kn[q] = pp.kn;
+      ks[q] = pp.ks;
+      mu[q] = pp.mu;
     }
   if constexpr (kNormalDash || kShearDash) {
     const double zeta_n = params.damping_normal_ratio, zeta_s = params.damping_shear_ratio;
     const double cn_pp = params.dashpot_normal_pp_n_s_m;
     const bool need_meff = kShearDash || !(cn_pp > 0.0);
-    for (int q = 0; q < nq; ++q) {
-      const int32_t i = pb.first[q], j = pb.second[q];
+    for (int q = 0; q < n; ++q) {
+      const int32_t i = first[q], j = second[q];
       const double m_eff = need_meff ? 1.0 / (p.inv_mass[i] + p.inv_mass[j]) : 0.0;
-      if constexpr (kNormalDash) pb.cn[q] = cn_pp > 0.0 ? cn_pp : 2.0 * zeta_n * std::sqrt(m_eff * pb.kn[q]);
-      if constexpr (kShearDash) pb.cs[q] = 2.0 * zeta_s * std::sqrt(m_eff * pb.ks[q]);
+      if constexpr (kNormalDash) cn[q] = cn_pp > 0.0 ? cn_pp : 2.0 * zeta_n * std::sqrt(m_eff * kn[q]);
+      if constexpr (kShearDash) cs[q] = 2.0 * zeta_s * std::sqrt(m_eff * ks[q]);
     }
   }
+}
+
+template void World::contact_props<false, false>(const int32_t*, const int32_t*, int, double*, double*, double*,
+                                                 double*, double*) const;
+template void World::contact_props<false, true>(const int32_t*, const int32_t*, int, double*, double*, double*,
+                                                double*, double*) const;
+template void World::contact_props<true, false>(const int32_t*, const int32_t*, int, double*, double*, double*,
+                                                double*, double*) const;
+template void World::contact_props<true, true>(const int32_t*, const int32_t*, int, double*, double*, double*,
+                                               double*, double*) const;
+
+template <bool kNormalDash, bool kShearDash>
+void World::contact_law(PairBatch& pb, const int nq) {
+  contact_props<kNormalDash, kShearDash>(pb.first, pb.second, nq, pb.kn, pb.ks, pb.mu, pb.cn, pb.cs);
   pair_law<kNormalDash, kShearDash>(pb, nq, dt_s);
 }
 

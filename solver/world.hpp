@@ -248,6 +248,11 @@ class World {
   // the dashpots, then pair_law.
   template <bool kNormalDash, bool kShearDash>
   void contact_law(PairBatch& pb, int nq);
+  // The pairs' (first[q], second[q]) contact properties and dashpots into the arrays, q < n; with
+  // one material the batch holds its properties already and only the dashpots are computed.
+  template <bool kNormalDash, bool kShearDash>
+  void contact_props(const int32_t* first, const int32_t* second, int n, double* kn, double* ks, double* mu,
+                     double* cn, double* cs) const;
   void force_sweep();
   bool choose_touch_test();  // this step's touch test; true when the probe times its sweep
   void plan(bool structure = true);  // structure: the lists by particle too (plan_lists), else the partitions only

@@ -49,6 +49,27 @@ long long run_until_broken(World& w, long long max_steps) {
 
 const double kArea = kPi * kR * kR, kInertia = kPi * std::pow(kR, 4) / 4, kPolar = kPi * std::pow(kR, 4) / 2;
 
+// A 11 x 11 x 10 lattice of touching 2 mm spheres (1210, enough for two partitions to run in
+// parallel) with a bond between every nearest-neighbour pair, stirred by random velocities.
+World stirred_bonded_lattice(const BondLayerProps& bp, uint64_t seed, size_t* n_bonds = nullptr) {
+  Scenario s;
+  s.threads = 2;
+  s.container.side_m = 0.05;
+  s.container.height_m = 0.06;
+  World w = make_world(s);
+  for (int k = 0; k < 10; ++k)
+    for (int iy = 0; iy < 11; ++iy)
+      for (int ix = 0; ix < 11; ++ix)
+        w.add_particle(Vec3(-0.02 + 0.004 * ix, -0.02 + 0.004 * iy, 0.002 + 0.004 * k), 0.002, 2650, 0);
+  w.bonds.props.push_back(bp);
+  const size_t nb = w.install_bonds(1e-4, 1.0, [](const Vec3&) { return uint8_t{0}; });
+  if (n_bonds) *n_bonds = nb;
+  std::mt19937_64 gen(seed);
+  std::uniform_real_distribution<double> u(-0.05, 0.05);
+  for (auto& v : w.p.vel) v = Vec3(u(gen), u(gen), u(gen));
+  return w;
+}
+
 }  // namespace
 
 TEST_CASE("bonded pair in pure tension: slope kn A, breaks at sigma_c A", "[bonds][analytic]") {
@@ -316,24 +337,12 @@ TEST_CASE("the batched bond law gives bond_one's results bit for bit, failures i
 TEST_CASE("a loaded bonded sample on two threads repeats and restarts bit for bit", "[bonds][determinism][checkpoint]") {
   // Enough particles (1210) for the partitions to run in parallel, bonds that carry load and some
   // that break while the step runs them inside the partitioned sweep.
-  Scenario s;
-  s.threads = 2;
-  s.container.side_m = 0.05;
-  s.container.height_m = 0.06;
-  World base = make_world(s);
-  for (int k = 0; k < 10; ++k)
-    for (int iy = 0; iy < 11; ++iy)
-      for (int ix = 0; ix < 11; ++ix)
-        base.add_particle(Vec3(-0.02 + 0.004 * ix, -0.02 + 0.004 * iy, 0.002 + 0.004 * k), 0.002, 2650, 0);
   BondLayerProps weak;
   weak.tensile_strength_pa = weak.shear_strength_pa = 2e4;
-  base.bonds.props.push_back(weak);
-  const size_t n_bonds = base.install_bonds(1e-4, 1.0, [](const Vec3&) { return uint8_t{0}; });
+  size_t n_bonds = 0;
+  const World base = stirred_bonded_lattice(weak, 3, &n_bonds);
   REQUIRE(base.p.size() == 1210);
   REQUIRE(n_bonds == 2 * 10 * 11 * 10 + 11 * 11 * 9);  // the lattice's nearest neighbours
-  std::mt19937_64 gen(3);
-  std::uniform_real_distribution<double> u(-0.05, 0.05);
-  for (auto& v : base.p.vel) v = Vec3(u(gen), u(gen), u(gen));
 
   World a = base, b = base;
   a.run(3000);
@@ -398,20 +407,7 @@ TEST_CASE("bonded contacts fused into the bond lanes follow the separate form to
   // A loaded bonded sample (1210 particles, two partitions) stirred and run both ways: the same
   // law on the same pairs, only the order of each particle's sums differs, so the states agree to
   // rounding (the run is short enough that the differences do not grow to the packing's scale).
-  Scenario s;
-  s.threads = 2;
-  s.container.side_m = 0.05;
-  s.container.height_m = 0.06;
-  World base = make_world(s);
-  for (int k = 0; k < 10; ++k)
-    for (int iy = 0; iy < 11; ++iy)
-      for (int ix = 0; ix < 11; ++ix)
-        base.add_particle(Vec3(-0.02 + 0.004 * ix, -0.02 + 0.004 * iy, 0.002 + 0.004 * k), 0.002, 2650, 0);
-  base.bonds.props.push_back(BondLayerProps{});
-  base.install_bonds(1e-4, 1.0, [](const Vec3&) { return uint8_t{0}; });
-  std::mt19937_64 gen(5);
-  std::uniform_real_distribution<double> u(-0.05, 0.05);
-  for (auto& v : base.p.vel) v = Vec3(u(gen), u(gen), u(gen));
+  const World base = stirred_bonded_lattice(BondLayerProps{}, 5);
   World fused = base, separate = base;
   separate.fuse_bonded_contacts = false;
   auto max_differences = [&](double& dx, double& df_over_f) {
