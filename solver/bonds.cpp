@@ -38,6 +38,32 @@ BondCounts BondList::counts() const {
 void BondList::clear() { *this = BondList{}; }
 
 
+namespace {
+
+// The failure tests on the peripheral stresses, sigma = F_n / A + beta |M_b| R_b / I >= sigma_c and
+// tau = |F_s| / A + beta |M_t| R_b / J >= tau_c (Mohr-Coulomb: tau_c - (F_n / A) tan phi, not below
+// zero), multiplied by A and written without square roots: with R_b A / I = 4 / R_b and
+// R_b A / J = 2 / R_b, tension fails when F_n + c |M_b| >= sigma_c A (c = 4 beta / R_b), that is
+// when u = sigma_c A - F_n <= 0 or c^2 |M_b|^2 >= u^2; shear likewise with |F_s| >= tau_c A -
+// (c / 2) |M_t|. The same decisions up to rounding, with one division and no square root
+// instead of four divisions and two square roots (the batched law's failure loop was bound by
+// them). bond_one and the batched law share these, so they stay bit for bit alike.
+inline bool breaks_in_tension(double fn, double mb2, double area, double rb, double beta, double sigma_c) {
+  const double c = 4.0 * beta / rb;
+  const double u = sigma_c * area - fn;
+  return (u <= 0.0) | ((c * c) * mb2 >= u * u);  // | not ||: no branch, so the loop vectorises
+}
+
+inline bool breaks_in_shear(double fn, double fs2, double mt, double area, double rb, double beta, double tau_c,
+                            double tan_phi) {
+  const double c = 0.5 * (4.0 * beta / rb);  // the tension test's factor halved: one division
+  const double reduced = tau_c * area - fn * tan_phi;
+  const double limit = (0.0 < reduced ? reduced : 0.0) - c * std::abs(mt);
+  return (limit <= 0.0) | (fs2 >= limit * limit);
+}
+
+}  // namespace
+
 bool World::bond_one(size_t k, Vec3& f_j, Vec3& t_i, Vec3& t_j) {
   BondList& b = bonds;
   if (b.state[k] != kBondIntact) return false;
@@ -73,14 +99,12 @@ bool World::bond_one(size_t k, Vec3& f_j, Vec3& t_i, Vec3& t_j) {
   rotate_in_tangent_plane(mb, n, spin);
   mb -= pr.kn_pa_m * inertia * dt * w_bend;
 
-  const double sigma = fn / area + beta * mb.norm() * rb / inertia;
-  const double tau = fs.norm() / area + beta * std::abs(mt) * rb / polar;
   const double scale = b.strength_scale[k];
-  const double sigma_c = pr.tensile_strength_pa * scale;
-  double tau_c = pr.shear_strength_pa * scale;
-  if (b.mohr_coulomb) tau_c = std::max(0.0, tau_c - (fn / area) * pr.tan_friction);
-  if (sigma >= sigma_c || tau >= tau_c) {
-    b.state[k] = sigma >= sigma_c ? kBondBrokenTension : kBondBrokenShear;
+  const bool tension = breaks_in_tension(fn, mb.squaredNorm(), area, rb, beta, pr.tensile_strength_pa * scale);
+  const bool shear = breaks_in_shear(fn, fs.squaredNorm(), mt, area, rb, beta, pr.shear_strength_pa * scale,
+                                     b.mohr_coulomb ? pr.tan_friction : 0.0);
+  if (tension || shear) {
+    b.state[k] = tension ? kBondBrokenTension : kBondBrokenShear;
     fn = 0.0;
     fs.setZero();
     mt = 0.0;
@@ -110,7 +134,7 @@ namespace {
 // bond's before the torques. Lanes whose bond is broken (lawd 0) or fails now carry the contact
 // alone; lanes whose pair does not touch carry no contact and leave it no shear force.
 template <bool kContact, bool kNormalDash, bool kShearDash>
-CONEDEM_BOND_LAW_CLONES void bond_law(BondBatch& b, int m, double dt, double beta, bool mohr_coulomb) {
+CONEDEM_BOND_LAW_CLONES void bond_law(BondBatch& b, int m, double dt, double beta) {
 #pragma omp simd
   for (int q = 0; q < m; ++q) {
     const double dx = b.dx[q], dy = b.dy[q], dz = b.dz[q];
@@ -196,29 +220,20 @@ CONEDEM_BOND_LAW_CLONES void bond_law(BondBatch& b, int m, double dt, double bet
       b.ctouch[q] = touching ? 1.0 : 0.0;
     }
   }
-  // The failure test, one loop per strength law (a branch on the law inside the loop kept it
-  // scalar: more than half the law's time).
-  auto failure = [&](auto mohr) {
+  // The failure test (tan_phi is zero unless the shear strength is Mohr-Coulomb, so the loop has
+  // no branch on the law). A plain loop, not a lambda: an outlined lambda is compiled for the
+  // baseline target, not for the clone that calls it, and this loop is the law's costliest.
 #pragma omp simd
-    for (int q = 0; q < m; ++q) {
-      const double fn = b.fn[q], mt = b.mt[q], rb = b.rb[q], area = b.area[q];
-      const double fsx = b.fsx[q], fsy = b.fsy[q], fsz = b.fsz[q];
-      const double mbx = b.mbx[q], mby = b.mby[q], mbz = b.mbz[q];
-      const double mb_norm = std::sqrt((mbx * mbx + mby * mby) + mbz * mbz);
-      const double fs_norm = std::sqrt((fsx * fsx + fsy * fsy) + fsz * fsz);
-      const double sigma = fn / area + beta * mb_norm * rb / b.inertia[q];
-      const double tau = fs_norm / area + beta * std::abs(mt) * rb / b.polar[q];
-      double tau_c = b.tau_c[q];
-      if constexpr (decltype(mohr)::value) {
-        const double reduced = tau_c - (fn / area) * b.tan_phi[q];
-        tau_c = 0.0 < reduced ? reduced : 0.0;
-      }
-      const double shear = tau >= tau_c ? 2.0 : 0.0;
-      b.failed[q] = sigma >= b.sigma_c[q] ? 1.0 : shear;
-    }
-  };
-  if (mohr_coulomb) failure(std::true_type{});
-  else failure(std::false_type{});
+  for (int q = 0; q < m; ++q) {
+    const double fsx = b.fsx[q], fsy = b.fsy[q], fsz = b.fsz[q];
+    const double mbx = b.mbx[q], mby = b.mby[q], mbz = b.mbz[q];
+    const double mb2 = (mbx * mbx + mby * mby) + mbz * mbz;
+    const double fs2 = (fsx * fsx + fsy * fsy) + fsz * fsz;
+    const bool tension = breaks_in_tension(b.fn[q], mb2, b.area[q], b.rb[q], beta, b.sigma_c[q]);
+    const bool shear =
+        breaks_in_shear(b.fn[q], fs2, b.mt[q], b.area[q], b.rb[q], beta, b.tau_c[q], b.tan_phi[q]);
+    b.failed[q] = tension ? 1.0 : (shear ? 2.0 : 0.0);
+  }
 #pragma omp simd
   for (int q = 0; q < m; ++q) {
     const double nx = b.dx[q], ny = b.dy[q], nz = b.dz[q];
@@ -283,7 +298,7 @@ inline void gather_bonds(BondBatch& b, int m, const BondList& bl, const Particle
     b.ks[q] = pr.ks_pa_m;
     b.sigma_c[q] = pr.tensile_strength_pa * scale;
     b.tau_c[q] = pr.shear_strength_pa * scale;
-    b.tan_phi[q] = pr.tan_friction;
+    b.tan_phi[q] = bl.mohr_coulomb ? pr.tan_friction : 0.0;
     b.fn[q] = bl.fn[k];
     b.mt[q] = bl.mt[k];
   }
@@ -316,7 +331,7 @@ void run_bond_batches(World& w, BondBatch& b, size_t q0, size_t q1, BondAt bond_
   BondList& bl = w.bonds;
   auto run = [&](int m) {
     gather_bonds(b, m, bl, w.p);
-    bond_law<false, false, false>(b, m, w.dt_s, bl.moment_factor, bl.mohr_coulomb);
+    bond_law<false, false, false>(b, m, w.dt_s, bl.moment_factor);
     for (int q = 0; q < m; ++q)
       if (commit_bond(b, q, bl, static_cast<size_t>(b.bond[q]))) loads(q);
   };
@@ -369,7 +384,7 @@ void World::bond_block(int t, int32_t i0, int32_t i1) {
       }
       gather_rows3(shear->data(), b.cidx, m, b.csx, b.csy, b.csz);
       contact_props<kNormalDash, kShearDash>(b.pi, b.pj, m, b.ckn, b.cks, b.cmu, b.ccn, b.ccs);
-      bond_law<true, kNormalDash, kShearDash>(b, m, dt_s, bonds.moment_factor, bonds.mohr_coulomb);
+      bond_law<true, kNormalDash, kShearDash>(b, m, dt_s, bonds.moment_factor);
       // Branch-free (about one bonded pair in five does not touch, at random): every lane with a
       // pair writes its shear force back (zero where it does not touch) and its flag; a lane
       // without one writes into a dummy.
@@ -383,7 +398,7 @@ void World::bond_block(int t, int32_t i0, int32_t i1) {
         *fl = static_cast<uint8_t>(b.ctouch[q] != 0.0);
       }
     } else {
-      bond_law<false, false, false>(b, m, dt_s, bonds.moment_factor, bonds.mohr_coulomb);
+      bond_law<false, false, false>(b, m, dt_s, bonds.moment_factor);
     }
     for (int q = 0; q < m; ++q) {
       // i is owned by this partition (the block's particle); j may lie beyond it. The lane's
