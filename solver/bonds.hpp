@@ -78,7 +78,6 @@ struct BondBatch {
   alignas(64) double chas[kSize], lawd[kSize], ctouch[kSize];
 };
 
-
 inline double bond_area(double rb) { return M_PI * rb * rb; }
 inline double bond_inertia(double rb) { return 0.25 * M_PI * rb * rb * rb * rb; }
 inline double bond_polar(double rb) { return 0.5 * M_PI * rb * rb * rb * rb; }

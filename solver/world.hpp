@@ -172,11 +172,11 @@ class World {
   // (the bond's normal, contact point, relative velocity and spin are the contact's too, and its
   // force joins the bond's before the torques and the loads onto the particles), instead of
   // through the touch test and a contact batch of its own: on a bonded sample the bonded pairs
-  // are most of the candidates and nearly all of the touching pairs. The same law on the same
-  // pairs; only rounding differs (the arms and the sums in another order), so results move in
-  // their last bits. Off: every candidate pair takes the touch test (the form before; used to
-  // compare the two). Not saved in checkpoints. Pairs with rolling resistance or suction always
-  // take the touch test.
+  // are most of the candidates and all of the touching pairs (the paper model: 38 882 of 47 376
+  // candidates, all 30 960 touching pairs). The same law on the same pairs; only rounding differs
+  // (the arms and the sums in another order), so results move in their last bits. Off: every
+  // candidate pair takes the touch test (the form before; used to compare the two). Not saved in
+  // checkpoints. Pairs with rolling resistance or suction always take the touch test.
   bool fuse_bonded_contacts = true;
   double total_mass() const;
   // Install parallel bonds between all pairs whose surface gap is below `gap_m`. `layer_of`
