@@ -376,12 +376,6 @@ void World::bond_block(int t, int32_t i0, int32_t i1) {
     gather_bonds(b, m, bonds, p);
     if (fused) {
       // The bonded pairs' contacts in the same lanes: their stored shear forces and properties.
-      for (int q = 0; q < m; ++q) {
-        const int32_t k = b.contact[q];
-        b.cidx[q] = k < 0 ? 0 : k;
-        b.chas[q] = k < 0 ? 0.0 : 1.0;
-        b.lawd[q] = b.law[q] ? 1.0 : 0.0;
-      }
       gather_rows3(shear->data(), b.cidx, m, b.csx, b.csy, b.csz);
       contact_props<kNormalDash, kShearDash>(b.pi, b.pj, m, b.ckn, b.cks, b.cmu, b.ccn, b.ccs);
       bond_law<true, kNormalDash, kShearDash>(b, m, dt_s, bonds.moment_factor);
@@ -391,9 +385,9 @@ void World::bond_block(int t, int32_t i0, int32_t i1) {
       double dummy[3];
       uint8_t dummy_flag;
       for (int q = 0; q < m; ++q) {
-        const int32_t k = b.contact[q];
-        double* const sh = k >= 0 ? shear[k].data() : dummy;
-        uint8_t* const fl = k >= 0 ? flag + k : &dummy_flag;
+        const bool has_pair = b.chas[q] != 0.0;
+        double* const sh = has_pair ? shear[b.cidx[q]].data() : dummy;
+        uint8_t* const fl = has_pair ? flag + b.cidx[q] : &dummy_flag;
         sh[0] = b.csx[q], sh[1] = b.csy[q], sh[2] = b.csz[q];
         *fl = static_cast<uint8_t>(b.ctouch[q] != 0.0);
       }
@@ -404,7 +398,7 @@ void World::bond_block(int t, int32_t i0, int32_t i1) {
       // i is owned by this partition (the block's particle); j may lie beyond it. The lane's
       // loads are the bond's and its pair's contact together (the law summed them). Scalars,
       // not Vec3 temporaries (see ForceSink::add).
-      const bool holds = b.law[q] && commit_bond(b, q, bonds, static_cast<size_t>(b.bond[q]));
+      const bool holds = b.lawd[q] != 0.0 && commit_bond(b, q, bonds, static_cast<size_t>(b.bond[q]));
       if (!holds && !(fused && b.ctouch[q] != 0.0)) continue;
       const int32_t i = b.pi[q], j = b.pj[q];
       const double fx = b.out[0][q], fy = b.out[1][q], fz = b.out[2][q];
@@ -422,12 +416,13 @@ void World::bond_block(int t, int32_t i0, int32_t i1) {
   int m = 0;
   for (int32_t q = q0; q < q1; ++q) {
     const int32_t kb = bond_by_i_[q];
-    const uint8_t intact = bonds.state[kb] == kBondIntact;
+    const bool intact = bonds.state[kb] == kBondIntact;
     const int32_t kc = fused ? route[q] : -1;
     b.bond[m] = kb;
-    b.law[m] = intact;
-    b.contact[m] = kc;
-    m += intact | (kc >= 0);
+    b.lawd[m] = intact ? 1.0 : 0.0;
+    b.cidx[m] = kc < 0 ? 0 : kc;
+    b.chas[m] = kc < 0 ? 0.0 : 1.0;
+    m += intact || kc >= 0;
     if (m == BondBatch::kSize) {
       run(m);
       m = 0;

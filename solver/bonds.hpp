@@ -66,12 +66,11 @@ struct BondBatch {
   alignas(64) double failed[kSize];
   int32_t bond[kSize], pi[kSize], pj[kSize];  // the lane's bond and its two particles
   // The force sweep's lanes also carry the linear contact of the bonded pair: its index in the
-  // contact list (-1: not a candidate) and whether the bond was intact when the lane was filled
-  // (the bond law applies).
-  int32_t contact[kSize], cidx[kSize];  // cidx: the contact index, 0 where there is none (for the gather)
-  uint8_t law[kSize];
-  // the contact's properties, stored shear force (in and out), and intermediates; chas, lawd,
-  // ctouch: 1 where the lane has a candidate pair, a law to apply, a touching pair
+  // contact list (0 where the pair is not a candidate, so that the gather stays in bounds), the
+  // contact's properties, stored shear force (in and out) and intermediates. chas, lawd, ctouch:
+  // 1 where the lane has a candidate pair, where the bond was intact when the lane was filled (the
+  // bond law applies), where the pair touches.
+  int32_t cidx[kSize];
   alignas(64) double ckn[kSize], cks[kSize], cmu[kSize], ccn[kSize], ccs[kSize];
   alignas(64) double csx[kSize], csy[kSize], csz[kSize];
   alignas(64) double cov[kSize], cfn[kSize], cfx[kSize], cfy[kSize], cfz[kSize];

@@ -529,12 +529,6 @@ template void World::contact_props<true, false>(const int32_t*, const int32_t*, 
 template void World::contact_props<true, true>(const int32_t*, const int32_t*, int, double*, double*, double*,
                                                double*, double*) const;
 
-template <bool kNormalDash, bool kShearDash>
-void World::contact_law(PairBatch& pb, const int nq) {
-  contact_props<kNormalDash, kShearDash>(pb.first, pb.second, nq, pb.kn, pb.ks, pb.mu, pb.cn, pb.cs);
-  pair_law<kNormalDash, kShearDash>(pb, nq, dt_s);
-}
-
 template <bool kNormalDash, bool kShearDash, bool kExtras>
 void World::sweep_partition(int t) {
   const PartitionPlan& pl = parts_[t];
@@ -598,7 +592,8 @@ void World::sweep_partition(int t) {
       gather_rows3(angvel->data(), bi, nq, pb.wix, pb.wiy, pb.wiz);
       gather_rows3(angvel->data(), bj, nq, pb.wjx, pb.wjy, pb.wjz);
       gather_rows3(shear->data(), bk, nq, pb.sx, pb.sy, pb.sz);
-      contact_law<kNormalDash, kShearDash>(pb, nq);
+      contact_props<kNormalDash, kShearDash>(bi, bj, nq, pb.kn, pb.ks, pb.mu, pb.cn, pb.cs);
+      pair_law<kNormalDash, kShearDash>(pb, nq, dt);
       if constexpr (!kExtras) {
         if (kAvx2) {
           // With the touch test's branch (a packing whose pattern the predictor learns) particle

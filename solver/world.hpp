@@ -244,10 +244,6 @@ class World {
   // With fused bonded contacts (routed_) the lanes also run the linear contact of the bonded pair.
   template <bool kNormalDash, bool kShearDash>
   void bond_block(int t, int32_t i0, int32_t i1);
-  // The contact law on a filled batch: the pair properties (unless one material holds them),
-  // the dashpots, then pair_law.
-  template <bool kNormalDash, bool kShearDash>
-  void contact_law(PairBatch& pb, int nq);
   // The pairs' (first[q], second[q]) contact properties and dashpots into the arrays, q < n; with
   // one material the batch holds its properties already and only the dashpots are computed.
   template <bool kNormalDash, bool kShearDash>

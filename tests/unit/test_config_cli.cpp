@@ -187,4 +187,16 @@ TEST_CASE("conedem bench penetrate times a part of the push on a bonded model", 
   CHECK(json::parse(read_text_file(dir + "/branch.txt"))["touch_branch_fraction"].get<double>() == 1.0);
   CHECK(run_cli("bench settle --n 200 --steps 5 --touch-test fast", dir + "/bad_touch.txt") == 2);
   CHECK(read_text_file(dir + "/bad_touch.txt").find("--touch-test") != std::string::npos);
+  // The bonded pairs' contacts in either form (the default is fused); an unknown form, or the flag
+  // on a problem without bonds, is refused naming the flag.
+  CHECK(b["bonded_contacts"] == "fused");
+  REQUIRE(run_cli(cmd + " --bonded-contacts separate", dir + "/separate.txt") == 0);
+  const json separate = json::parse(read_text_file(dir + "/separate.txt"));
+  CHECK(separate["bonded_contacts"] == "separate");
+  CHECK(separate["n"] == b["n"]);
+  CHECK(separate["steps"].get<long long>() == 40);
+  CHECK(run_cli(cmd + " --bonded-contacts sometimes", dir + "/bad_bonded.txt") == 2);
+  CHECK(read_text_file(dir + "/bad_bonded.txt").find("--bonded-contacts") != std::string::npos);
+  CHECK(run_cli("bench settle --n 200 --steps 5 --bonded-contacts fused", dir + "/bad_bonded2.txt") == 2);
+  CHECK(read_text_file(dir + "/bad_bonded2.txt").find("--bonded-contacts") != std::string::npos);
 }
