@@ -352,7 +352,8 @@ int cmd_bench(int argc, char** argv) {
                 {"peak_rss_mb", b.peak_rss_mb}, {"bytes_per_particle", b.peak_rss_mb * 1048576.0 / b.n},
                 {"kinetic_energy_j", b.final_kinetic_j}, {"mean_z_m", b.mean_z_m},
                 {"n_contacts", b.n_contacts},
-                {"touch_branch_fraction", static_cast<double>(b.touch_branch_steps) / static_cast<double>(b.steps)}};
+                {"touch_branch_fraction", static_cast<double>(b.touch_branch_steps) / static_cast<double>(b.steps)},
+                {"thread_busy_s", b.thread_busy_s}};
       std::printf("%s\n", line.dump().c_str());
     } else {
       std::printf("%s N=%zu steps=%lld threads=%d: loop %.3f s, %.3g particle-steps/s, peak RSS %.1f MiB, KE %.6e J\n",

@@ -125,6 +125,7 @@ BenchResult run_bench(const std::string& problem, size_t n, long long steps, int
   w.rebuild_neighbors();
   const auto t1 = std::chrono::steady_clock::now();
   const double c1 = process_cpu_s();
+  w.reset_sweep_busy();
   w.run(steps);
   const double c2 = process_cpu_s();
   const auto t2 = std::chrono::steady_clock::now();
@@ -144,6 +145,7 @@ BenchResult run_bench(const std::string& problem, size_t n, long long steps, int
   r.mean_z_m = z / n;
   r.n_contacts = w.packing_stats().n_contacts;
   r.touch_branch_steps = w.touch_branch_steps();
+  r.thread_busy_s = w.sweep_busy_s();
   if (!dump_path.empty()) {
     FILE* f = std::fopen(dump_path.c_str(), "w");
     if (!f) throw std::runtime_error("cannot write " + dump_path);
@@ -175,6 +177,7 @@ json run_penetrate_bench(Scenario s, long long steps, int threads, const std::st
   const auto t1 = std::chrono::steady_clock::now();
   const double c1 = process_cpu_s();
   const long long branch0 = w.touch_branch_steps();
+  w.reset_sweep_busy();
   const PenetrationRun run = push_cone(w, s, surface, nullptr, {}, 0, {}, steps);
   const double c2 = process_cpu_s();
   const auto t2 = std::chrono::steady_clock::now();
@@ -207,6 +210,7 @@ json run_penetrate_bench(Scenario s, long long steps, int threads, const std::st
               {"particle_steps_per_s", rate},
               {"touch_branch_fraction", run.steps > 0 ? static_cast<double>(w.touch_branch_steps() - branch0) / run.steps : 0.0},
               {"bonded_contacts", fuse_bonded_contacts ? "fused" : "separate"},
+              {"thread_busy_s", w.sweep_busy_s()},
               {"peak_rss_mb", rss_mb},
               {"bytes_per_particle", rss_mb * 1048576.0 / std::max(1.0, n)},
               {"n_bonds", n_bonds},

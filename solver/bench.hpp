@@ -2,6 +2,7 @@
 // The reference problems of the peer benchmark (../shared/bench): the same FCC lattice, the
 // same contact parameters, so ConeDEM's throughput compares with LAMMPS and LIGGGHTS.
 #include <string>
+#include <vector>
 
 #include "solver/scenario.hpp"
 #include "solver/world.hpp"
@@ -22,6 +23,7 @@ struct BenchResult {
   double mean_z_m = 0.0;
   size_t n_contacts = 0;
   long long touch_branch_steps = 0;  // steps whose touch test was the branching form
+  std::vector<double> thread_busy_s;  // per thread: seconds on its partitions of the sweep (World::sweep_busy_s)
 };
 
 // "settle": a lattice with 50 nm gaps falling into a 0.12 m box; "dense": the same lattice

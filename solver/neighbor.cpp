@@ -49,7 +49,7 @@ void CellGrid::bin(const std::vector<Vec3>& pos, double cell_size) {
 }
 
 void CellGrid::build_pairs(const std::vector<Vec3>& pos, const std::vector<double>& radius, double skin,
-                           std::vector<int32_t>& out_i, std::vector<int32_t>& out_j, int n_threads) {
+                           std::vector<int32_t>& out_i, std::vector<int32_t>& out_j, ThreadTeam* team) {
   const size_t n = pos.size();
   out_i.clear();
   out_j.clear();
@@ -59,7 +59,7 @@ void CellGrid::build_pairs(const std::vector<Vec3>& pos, const std::vector<doubl
 
   // Each worker handles a contiguous range of i and writes its own list; concatenating the
   // lists in range order gives the same sorted result for any thread count.
-  const int workers = std::max(1, std::min<int>(n_threads, static_cast<int>(n / 2000) + 1));
+  const int workers = std::max(1, std::min<int>(team ? team->size() : 1, static_cast<int>(n / 2000) + 1));
   if (static_cast<int>(parts_.size()) < workers) parts_.resize(workers);
   const double* r = radius.data();
   auto work = [&](int w) {
@@ -99,12 +99,8 @@ void CellGrid::build_pairs(const std::vector<Vec3>& pos, const std::vector<doubl
       }
     }
   };
-  if (workers == 1) {
-    work(0);
-  } else {
-#pragma omp parallel for num_threads(workers) schedule(static, 1)
-    for (int w = 0; w < workers; ++w) work(w);
-  }
+  if (workers == 1) work(0);
+  else team->for_chunks(workers, work);
   size_t total = 0;
   for (int w = 0; w < workers; ++w) total += parts_[w].i.size();
   out_i.resize(total);

@@ -6,6 +6,7 @@
 #include <cstdint>
 #include <vector>
 
+#include "solver/thread_team.hpp"
 #include "solver/types.hpp"
 
 namespace conedem {
@@ -13,9 +14,10 @@ namespace conedem {
 class CellGrid {
  public:
   // Candidate pairs sorted by (i, j), i < j, with |x_i - x_j| < r_i + r_j + skin.
-  // `n_threads` > 1 splits the search by ranges of i; the result is identical for any count.
+  // A team splits the search by ranges of i over its members; the result is identical for any
+  // team size, and without one.
   void build_pairs(const std::vector<Vec3>& pos, const std::vector<double>& radius, double skin,
-                   std::vector<int32_t>& out_i, std::vector<int32_t>& out_j, int n_threads = 1);
+                   std::vector<int32_t>& out_i, std::vector<int32_t>& out_j, ThreadTeam* team = nullptr);
 
   // Spatial order of the particles (cell by cell, cells in z-y-x order) for cache locality.
   std::vector<int> spatial_order(const std::vector<Vec3>& pos, double cell_size);

@@ -9,10 +9,6 @@
 #include <ostream>
 #include <stdexcept>
 
-#ifdef _OPENMP
-#include <omp.h>
-#endif
-
 #include "solver/force_sink.hpp"
 #include "solver/gather.hpp"
 #include "solver/rows_avx2.hpp"
@@ -245,7 +241,7 @@ void World::check_cancel() const {
 void World::rebuild_neighbors() {
   if (pair_props_.empty() || n_materials_ != materials.size()) refresh_props();
   // Pairs: build the new sorted list, then carry history from the old one (both sorted by (i, j)).
-  grid_.build_pairs(p.pos, p.radius, params.skin_m, new_i_, new_j_, params.threads);
+  grid_.build_pairs(p.pos, p.radius, params.skin_m, new_i_, new_j_, team_.get(params.threads));
   const size_t n_new = new_i_.size(), n_old = contacts.size();
   new_shear_.resize(n_new);
   size_t a = 0;
@@ -303,12 +299,8 @@ void World::rebuild_wall_candidates() {
         }
       }
   };
-  if (chunks == 1) {
-    work(0);
-  } else {
-#pragma omp parallel for num_threads(chunks) schedule(static, 1)
-    for (int c = 0; c < chunks; ++c) work(c);
-  }
+  if (chunks == 1) work(0);
+  else team_.get(params.threads)->for_chunks(chunks, work);
   new_particle_.clear();
   new_wall_.clear();
   for (int c = 0; c < chunks; ++c)
@@ -396,9 +388,11 @@ void World::plan_lists() {
   }
 }
 
+int World::partition_count() const { return params.threads > 1 ? params.threads * kPartsPerThread : 1; }
+
 void World::plan(bool structure) {
   const int32_t n = static_cast<int32_t>(p.size());
-  const int T = std::max(1, params.threads);
+  const int T = partition_count();
   // The lists by particle change with the lists only; a re-balance between two rebuilds
   // recomputes the partitions alone.
   if (structure) plan_lists();
@@ -419,17 +413,25 @@ void World::plan(bool structure) {
       weight_.assign(n, 3.0);
       // Each particle's weight alone (so any split of this loop gives the same weights): it runs
       // every kRebalanceSteps, and on one thread it would cost about a step.
-#pragma omp parallel for num_threads(T) schedule(static) if (static_cast<size_t>(n) >= kParallelMin)
-      for (int32_t i = 0; i < n; ++i) {
-        const Vec3 xi = p.pos[i];
-        const double ri = p.radius[i];
-        double w = 0.0;
-        for (int32_t k = c_first_[i]; k < c_first_[i + 1]; ++k) {
-          const int32_t j = contacts.j[k];
-          const double rs = ri + p.radius[j];
-          w += (p.pos[j] - xi).squaredNorm() < rs * rs ? 5.0 : 1.0;
+      auto weigh = [&](int32_t i0, int32_t i1) {
+        for (int32_t i = i0; i < i1; ++i) {
+          const Vec3 xi = p.pos[i];
+          const double ri = p.radius[i];
+          double w = 0.0;
+          for (int32_t k = c_first_[i]; k < c_first_[i + 1]; ++k) {
+            const int32_t j = contacts.j[k];
+            const double rs = ri + p.radius[j];
+            w += (p.pos[j] - xi).squaredNorm() < rs * rs ? 5.0 : 1.0;
+          }
+          weight_[i] += w + 7.0 * bond_count[i];
         }
-        weight_[i] += w + 7.0 * bond_count[i];
+      };
+      ThreadTeam* const team = static_cast<size_t>(n) >= kParallelMin ? team_.get(params.threads) : nullptr;
+      if (team) {
+        const int m = team->size();
+        team->run([&](int member) { weigh(static_cast<int32_t>(int64_t{n} * member / m), static_cast<int32_t>(int64_t{n} * (member + 1) / m)); });
+      } else {
+        weigh(0, n);
       }
       for (size_t k = 0; k < wall_contacts.size(); ++k) weight_[wall_contacts.particle[k]] += 12.0;
       double total = 0.0;
@@ -460,6 +462,12 @@ void World::plan(bool structure) {
     }
     pl.defer_hi = std::min(defer, pl.end - 1);
     defer = std::max(defer, pl.hi);
+    pl.spill_from = t;
+    for (int s = 0; s < t; ++s)
+      if (parts_[s].hi >= pl.begin) {
+        pl.spill_from = s;
+        break;
+      }
     PartitionScratch& sc = scratch_[t];
     sc.spill.assign(6 * static_cast<size_t>(pl.hi - pl.end + 1), 0.0);
     if (uniform_material_) {
@@ -798,7 +806,7 @@ void World::integrate_range(int t, int32_t i0, int32_t i1, bool add_spill) {
     double fx = fp[0], fy = fp[1], fz = fp[2], mx = mp[0], my = mp[1], mz = mp[2];
     if (add_spill) {
       // Earlier partitions' contributions, in partition order.
-      for (int s = 0; s < t; ++s) {
+      for (int s = parts_[t].spill_from; s < t; ++s) {
         const PartitionPlan& ps = parts_[s];
         if (i < ps.end || i > ps.hi) continue;
         const double* sp = scratch_[s].spill.data() + 6 * static_cast<size_t>(i - ps.end);
@@ -864,7 +872,7 @@ __attribute__((target("avx2"))) void World::integrate_range_avx2(int t, int32_t 
     double* const mp = p.torque[i].data();
     __m256d f = load3(fp), m = load3(mp);
     if (add_spill) {
-      for (int s = 0; s < t; ++s) {
+      for (int s = parts_[t].spill_from; s < t; ++s) {
         const PartitionPlan& ps = parts_[s];
         if (i < ps.end || i > ps.hi) continue;
         const double* sp = scratch_[s].spill.data() + 6 * static_cast<size_t>(i - ps.end);
@@ -915,18 +923,38 @@ void World::run_sweep() {
     const PartitionPlan& pl = parts_[t];
     integrate_range(t, pl.begin, std::min(pl.defer_hi, pl.end - 1) + 1, true);
   };
-#ifdef _OPENMP
-  if (T > 1 && p.size() >= kParallelMin) {
-#pragma omp parallel num_threads(T)
-    {
-      const int tid = omp_get_thread_num(), nth = omp_get_num_threads();
-      for (int t = tid; t < T; t += nth) sweep_partition<kNormalDash, kShearDash, kExtras>(t);
-#pragma omp barrier
-      for (int t = tid; t < T; t += nth) deferred(t);
-    }
+  ThreadTeam* const team = T > 1 && p.size() >= kParallelMin ? team_.get(params.threads) : nullptr;
+  if (team) {
+    const int members = team->size();
+    if (sweep_busy_s_.size() != static_cast<size_t>(members)) sweep_busy_s_.assign(members, 0.0);
+    using clock = std::chrono::steady_clock;
+    auto since = [](clock::time_point t0) { return std::chrono::duration<double>(clock::now() - t0).count(); };
+    // The partitions go in order to whichever member is free, the deferred integrations after
+    // them likewise (no result depends on which member runs what): when the host stalls one core
+    // (its virtual processor descheduled for a few hundred microseconds, about one step in five
+    // on the shared machines measured), the other takes over the stalled one's share. A
+    // deferred integration waits only for its own partition's sweep and the earlier ones that
+    // read or spill into its particles (spill_from .. t).
+    if (done_.size() != static_cast<size_t>(T)) done_.assign(T, TeamSignal{});
+    const uint32_t seq = ++sweep_seq_;
+    std::atomic<int> next_sweep{0}, next_deferred{0};
+    team->run([&](const int member) {
+      const auto t0 = clock::now();
+      for (int t; (t = next_sweep.fetch_add(1, std::memory_order_relaxed)) < T;) {
+        sweep_partition<kNormalDash, kShearDash, kExtras>(t);
+        team->publish(done_[t], seq);
+      }
+      double busy = since(t0);
+      for (int t; (t = next_deferred.fetch_add(1, std::memory_order_relaxed)) < T;) {
+        for (int s = parts_[t].spill_from; s <= t; ++s) team->wait_for(done_[s], seq);
+        const auto t1 = clock::now();
+        deferred(t);
+        busy += since(t1);
+      }
+      sweep_busy_s_[member] += busy;
+    });
     return;
   }
-#endif
   for (int t = 0; t < T; ++t) sweep_partition<kNormalDash, kShearDash, kExtras>(t);
   for (int t = 0; t < T; ++t) deferred(t);
 }
@@ -1068,7 +1096,7 @@ void World::step() {
   // deterministic function of the state, so runs repeat bit for bit).
   if (params.threads > 1 && step_index % kRebalanceSteps == 0) bounds_valid_ = false;
   const bool structure_stale = need_plan_ || bonds.size() != planned_bonds_ || fuse_bonded_contacts != planned_fuse_ ||
-                               parts_.size() != static_cast<size_t>(std::max(1, params.threads)) ||
+                               parts_.size() != static_cast<size_t>(partition_count()) ||
                                c_first_.size() != p.size() + 1 || scratch_.empty() ||
                                scratch_[0].wall_force.size() != walls.size();
   if (structure_stale || !bounds_valid_) plan(structure_stale);
@@ -1230,7 +1258,7 @@ PackingStats World::packing_stats() const {
 size_t World::install_bonds(double gap_m, double radius_multiplier,
                             const std::function<uint8_t(const Vec3&)>& layer_of) {
   std::vector<int32_t> ci, cj;
-  grid_.build_pairs(p.pos, p.radius, std::max(gap_m, 0.0), ci, cj, params.threads);
+  grid_.build_pairs(p.pos, p.radius, std::max(gap_m, 0.0), ci, cj, team_.get(params.threads));
   size_t added = 0;
   for (size_t k = 0; k < ci.size(); ++k) {
     const int32_t i = ci[k], j = cj[k];

@@ -11,8 +11,10 @@
 #include <vector>
 
 #include "solver/bonds.hpp"
+#include "solver/line_allocator.hpp"
 #include "solver/neighbor.hpp"
 #include "solver/particles.hpp"
+#include "solver/thread_team.hpp"
 #include "solver/types.hpp"
 #include "solver/walls.hpp"
 
@@ -202,15 +204,27 @@ class World {
   // Steps whose sweep used the branching touch test (params.touch_test; the rest used the
   // branch-free compaction).
   long long touch_branch_steps() const { return touch_branch_steps_; }
+  // Wall-clock seconds each thread of the sweep spent on partitions (sweeps and deferred
+  // integrations), summed over the steps since the last reset: how evenly the work was shared,
+  // and, against the loop's wall time, what waiting cost. Measured on the parallel path only
+  // (empty otherwise); a diagnostic that never feeds back into the partitions.
+  const std::vector<double>& sweep_busy_s() const { return sweep_busy_s_; }
+  void reset_sweep_busy() { sweep_busy_s_.clear(); }
+  // Partitions of the sweep: one on one thread, kPartsPerThread per thread otherwise.
+  int partition_count() const;
 
  private:
   // One step's forces and integration is a sweep over the particles in index order: the pair list
   // is a half list sorted by i (j > i), so once the sweep has passed particle i every force on i
-  // is known and i is integrated while its data is in cache. With T partitions (params.threads)
+  // is known and i is integrated while its data is in cache. With T partitions (partition_count)
   // partition t owns the particles [begin, end) and writes their forces directly; forces on
-  // particles beyond its range (j >= end) go to its own buffer, which the owner adds
-  // after a barrier in a fixed order. The result depends on T only, never on timing.
+  // particles beyond its range (j >= end) go to its own buffer, which the owner adds once the
+  // partitions writing into it are done, in a fixed order. The result depends on T only, never
+  // on timing: the threads (a ThreadTeam) take the partitions in turn, whichever is free.
   static constexpr int32_t kBlock = 64;             // particles per block of the sweep
+  // Partitions per thread of params.threads: 2 and 4 (each spilling into the next, more deferred
+  // integrations) measured 0.92-0.97 x and 0.85-0.90 x of one on settle and penetrate.
+  static constexpr int kPartsPerThread = 1;
   static constexpr size_t kParallelMin = 1024;      // fewer particles: partitions run in turn
   static constexpr long long kRebalanceSteps = 50;  // re-balance the partitions this often
   // The automatic touch test: every kTouchRetuneSteps steps, one untimed step and then
@@ -222,15 +236,20 @@ class World {
     int32_t begin = 0, end = 0;  // owned particles
     int32_t hi = -1;             // largest particle index written (>= end - 1)
     int32_t defer_hi = -1;       // owned particles <= this receive forces from earlier partitions
+    int spill_from = 0;          // the first earlier partition whose spill reaches the owned particles
     size_t wall_begin = 0, wall_end = 0;  // wall contacts of the owned particles
   };
-  struct alignas(64) PartitionScratch {
-    std::vector<double> spill;              // 6 doubles (force, torque) per particle in [end, hi]
-    std::vector<PairBatch> batch = std::vector<PairBatch>(1);  // the contact law's operands
-    std::vector<BondBatch> bond_batch = std::vector<BondBatch>(1);  // the bond law's operands
-    std::vector<Vec3> wall_force;           // per wall
-    std::vector<double> wall_normal;        // per wall: the normal parts of its contact forces
-    std::vector<int> wall_contacts;
+  // Each partition's buffers in blocks of whole cache lines (solver/line_allocator.hpp): the
+  // threads write them at every wall contact and pair, and must not share a line.
+  template <class T>
+  using LineVector = std::vector<T, LineAllocator<T>>;
+  struct alignas(kCacheLineBytes) PartitionScratch {
+    LineVector<double> spill;              // 6 doubles (force, torque) per particle in [end, hi]
+    LineVector<PairBatch> batch = LineVector<PairBatch>(1);  // the contact law's operands
+    LineVector<BondBatch> bond_batch = LineVector<BondBatch>(1);  // the bond law's operands
+    LineVector<Vec3> wall_force;           // per wall
+    LineVector<double> wall_normal;        // per wall: the normal parts of its contact forces
+    LineVector<int> wall_contacts;
     double max_disp2 = 0.0;
   };
   template <bool kNormalDash, bool kShearDash, bool kExtras>
@@ -273,6 +292,10 @@ class World {
   long long touch_next_probe_ = 0;    // step_index at which the next probe starts
   double touch_probe_s_[2] = {0.0, 0.0};  // the probe's sweep time with each form
   long long touch_branch_steps_ = 0;
+  std::vector<double> sweep_busy_s_;
+  TeamSlot team_;  // params.threads members, made at the first parallel step
+  std::vector<TeamSignal> done_;  // per partition: the last sweep (sweep_seq_) it has finished
+  uint32_t sweep_seq_ = 0;
   int rebuilds_since_sort_ = 0;
   std::vector<PairProps> pair_props_;
   size_t n_materials_ = 0;

@@ -433,11 +433,13 @@ TEST_CASE("restart: run(2N) equals run(N) + save + load + run(N) bit for bit", "
 
 TEST_CASE("neighbour search finds the same candidate pairs as brute force", "[core][neighbour]") {
   // Reference: the O(N^2) all-pairs test.
+  // Odd trials search with a team of two, which splits the search once there are 2000 particles.
   Rng rng(99);
-  for (int trial = 0; trial < 5; ++trial) {
+  ThreadTeam team(2);
+  for (int trial = 0; trial < 6; ++trial) {
     std::vector<Vec3> pos;
     std::vector<double> radius;
-    const int n = 300 + 150 * trial;
+    const int n = trial < 5 ? 300 + 150 * trial : 4500;
     for (int k = 0; k < n; ++k) {
       pos.emplace_back(rng.uniform(0, 0.1), rng.uniform(0, 0.05 + 0.05 * trial), rng.uniform(0, 0.1));
       radius.push_back(rng.uniform(0.002, 0.006));
@@ -445,7 +447,7 @@ TEST_CASE("neighbour search finds the same candidate pairs as brute force", "[co
     std::vector<int32_t> gi, gj, bi, bj;
     CellGrid grid;
     const double skin = 0.001;
-    grid.build_pairs(pos, radius, skin, gi, gj, 1 + trial % 2);
+    grid.build_pairs(pos, radius, skin, gi, gj, trial % 2 ? &team : nullptr);
     brute_force_pairs(pos, radius, skin, bi, bj);
     REQUIRE(bi.size() > 0);
     CHECK(gi == bi);
