@@ -185,6 +185,16 @@ TEST_CASE("conedem bench penetrate times a part of the push on a bonded model", 
   // The touch test can be forced; an unknown form is refused naming the flag.
   REQUIRE(run_cli("bench settle --n 200 --steps 5 --json --touch-test branch", dir + "/branch.txt") == 0);
   CHECK(json::parse(read_text_file(dir + "/branch.txt"))["touch_branch_fraction"].get<double>() == 1.0);
+  CHECK(json::parse(read_text_file(dir + "/branch.txt"))["thread_busy_s"].empty());  // one thread
+  // Two threads on a lattice large enough for the parallel sweep: each thread's busy time is
+  // positive and no more than the loop's wall time.
+  REQUIRE(run_cli("bench settle --n 2000 --steps 20 --threads 2 --json", dir + "/two.txt") == 0);
+  const json two = json::parse(read_text_file(dir + "/two.txt"));
+  REQUIRE(two["thread_busy_s"].size() == 2);
+  for (const auto& busy : two["thread_busy_s"]) {
+    CHECK(busy.get<double>() > 0.0);
+    CHECK(busy.get<double>() <= two["wall_s"].get<double>());
+  }
   CHECK(run_cli("bench settle --n 200 --steps 5 --touch-test fast", dir + "/bad_touch.txt") == 2);
   CHECK(read_text_file(dir + "/bad_touch.txt").find("--touch-test") != std::string::npos);
   // The bonded pairs' contacts in either form (the default is fused); an unknown form, or the flag
