@@ -41,15 +41,15 @@ inline void cpu_relax() {
 
 // Returns once `word` no longer holds `seen`: a short spin first (a wake-up from the kernel costs
 // tens of microseconds on a virtual machine), then sleep.
-void ThreadTeam::wait_change(std::atomic<uint32_t>& word, uint32_t seen, long spin_ns) {
-  if (spin_ns > 0) {
+void ThreadTeam::wait_change(std::atomic<uint32_t>& word, uint32_t seen) {
+  if (kSpinNs > 0) {
     const auto t0 = std::chrono::steady_clock::now();
     do {
       for (int k = 0; k < 16; ++k) {
         if (word.load(std::memory_order_acquire) != seen) return;
         cpu_relax();
       }
-    } while (std::chrono::steady_clock::now() - t0 < std::chrono::nanoseconds(spin_ns));
+    } while (std::chrono::steady_clock::now() - t0 < std::chrono::nanoseconds(kSpinNs));
   }
   while (word.load(std::memory_order_acquire) == seen) {
     sleepers_.fetch_add(1, std::memory_order_seq_cst);
@@ -98,7 +98,7 @@ void ThreadTeam::launch(Call call, void* ctx) {
   for (;;) {
     const uint32_t seen = finished_.load(std::memory_order_acquire);
     if (running_.load(std::memory_order_acquire) == 0) break;
-    wait_change(finished_, seen, spin_ns_);
+    wait_change(finished_, seen);
   }
   if (failed_.load(std::memory_order_acquire)) std::rethrow_exception(failure_);
 }
@@ -106,23 +106,12 @@ void ThreadTeam::launch(Call call, void* ctx) {
 void ThreadTeam::worker(int member) {
   uint32_t seen = 0;
   for (;;) {
-    wait_change(start_, seen, start_spin_ns_);
+    wait_change(start_, seen);
     seen = start_.load(std::memory_order_acquire);
     if (stop_) return;
     invoke(member);
     if (running_.fetch_sub(1, std::memory_order_acq_rel) == 1) bump(finished_);
   }
-}
-
-void ThreadTeam::barrier() {
-  if (size_ == 1) return;
-  const uint32_t seen = released_.load(std::memory_order_acquire);
-  if (arrived_.fetch_add(1, std::memory_order_acq_rel) == size_ - 1) {
-    arrived_.store(0, std::memory_order_relaxed);
-    bump(released_);
-    return;
-  }
-  wait_change(released_, seen, spin_ns_);
 }
 
 void ThreadTeam::publish(TeamSignal& signal, uint32_t v) {
@@ -131,7 +120,7 @@ void ThreadTeam::publish(TeamSignal& signal, uint32_t v) {
 }
 
 void ThreadTeam::wait_for(TeamSignal& signal, uint32_t v) {
-  for (uint32_t now; (now = signal.value.load(std::memory_order_acquire)) != v;) wait_change(signal.value, now, spin_ns_);
+  for (uint32_t now; (now = signal.value.load(std::memory_order_acquire)) != v;) wait_change(signal.value, now);
 }
 
 ThreadTeam* TeamSlot::get(int threads) {

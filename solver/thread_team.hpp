@@ -1,6 +1,6 @@
 #pragma once
 // The solver's own threads: a fixed team that runs one function on every member and waits for
-// all of them, with a barrier for use inside that function. Waiting threads sleep in the kernel
+// all of them, with signals one member publishes and others wait for inside that function. Waiting threads sleep in the kernel
 // (a futex) instead of spinning: on the two-core virtual machines this project runs on, the two
 // cores share one physical core's resources, and a thread spinning at a barrier slows the one
 // still working by 20-40 % (docs/benchmarks.md, "Threads that wait without spinning"), more than
@@ -39,7 +39,8 @@ class ThreadTeam {
 
   // body(member) on every member, member 0 on the calling thread; returns once all have
   // returned. The first exception thrown by a member is rethrown here (a member that throws must
-  // not leave others waiting at a barrier: the sweep's bodies do not throw).
+  // not leave others waiting for a signal it would have published: the sweep's bodies do not
+  // throw).
   template <class F>
   void run(F&& body) {
     using Body = std::remove_reference_t<F>;
@@ -55,10 +56,6 @@ class ThreadTeam {
     });
   }
 
-  // Inside run(): returns once every member has called it (memory written before it by any
-  // member is visible to all after it).
-  void barrier();
-
   // Inside run(): sets the signal to v (memory written before is visible to whoever sees v), and
   // waits until it holds v.
   void publish(TeamSignal& signal, uint32_t v);
@@ -69,7 +66,7 @@ class ThreadTeam {
   void launch(Call call, void* ctx);
   void worker(int member);
   void invoke(int member);
-  void wait_change(std::atomic<uint32_t>& word, uint32_t seen, long spin_ns);
+  void wait_change(std::atomic<uint32_t>& word, uint32_t seen);
   void bump(std::atomic<uint32_t>& word);
 
   int size_ = 1;
@@ -82,15 +79,13 @@ class ThreadTeam {
   alignas(64) std::atomic<uint32_t> start_{0};    // bumped by launch(): a new body to run
   alignas(64) std::atomic<int> running_{0};       // workers still in the current body
   alignas(64) std::atomic<uint32_t> finished_{0}; // bumped when the last worker returns
-  alignas(64) std::atomic<int> arrived_{0};       // members at the current barrier
-  alignas(64) std::atomic<uint32_t> released_{0}; // bumped when the last member arrives
   alignas(64) std::atomic<bool> failed_{false};
   alignas(64) std::atomic<int> sleepers_{0};      // members in (or about to enter) a futex wait
   // How long a waiting member spins before it sleeps: 20 us measured best on the settle problem
   // (3.2e7 particle-steps/s on two threads against 3.0e7 without a spin and 2.75e7 spinning
-  // throughout), about the time between two steps' sweeps.
-  static constexpr long spin_ns_ = 20000;
-  static constexpr long start_spin_ns_ = 20000;  // the same, for a worker between two runs
+  // throughout), about the time between two steps' sweeps; longer spins only between runs did
+  // not help (docs/benchmarks.md).
+  static constexpr long kSpinNs = 20000;
 };
 
 // A World's team, made when first needed: copying a world does not share (or copy) its

@@ -388,8 +388,6 @@ void World::plan_lists() {
   }
 }
 
-int World::partition_count() const { return params.threads > 1 ? params.threads * kPartsPerThread : 1; }
-
 void World::plan(bool structure) {
   const int32_t n = static_cast<int32_t>(p.size());
   const int T = partition_count();
@@ -429,7 +427,7 @@ void World::plan(bool structure) {
       ThreadTeam* const team = static_cast<size_t>(n) >= kParallelMin ? team_.get(params.threads) : nullptr;
       if (team) {
         const int m = team->size();
-        team->run([&](int member) { weigh(static_cast<int32_t>(int64_t{n} * member / m), static_cast<int32_t>(int64_t{n} * (member + 1) / m)); });
+        team->for_chunks(m, [&](int c) { weigh(int64_t{n} * c / m, int64_t{n} * (c + 1) / m); });
       } else {
         weigh(0, n);
       }

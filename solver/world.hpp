@@ -4,6 +4,7 @@
 // Cycle (PFC-style centred differences): forces at time t from positions x(t) and the half-step
 // velocities v(t - dt/2); then v(t + dt/2) = v(t - dt/2) + dt (F + F_damp)/m; x(t + dt) = x(t) +
 // dt v(t + dt/2). Local non-viscous damping F_damp = -alpha |F| sign(v) per degree of freedom.
+#include <algorithm>
 #include <atomic>
 #include <cstdint>
 #include <iosfwd>
@@ -210,8 +211,9 @@ class World {
   // (empty otherwise); a diagnostic that never feeds back into the partitions.
   const std::vector<double>& sweep_busy_s() const { return sweep_busy_s_; }
   void reset_sweep_busy() { sweep_busy_s_.clear(); }
-  // Partitions of the sweep: one on one thread, kPartsPerThread per thread otherwise.
-  int partition_count() const;
+  // Partitions of the sweep: one per thread (two or four per thread measured slower,
+  // docs/benchmarks.md).
+  int partition_count() const { return std::max(1, params.threads); }
 
  private:
   // One step's forces and integration is a sweep over the particles in index order: the pair list
@@ -222,9 +224,6 @@ class World {
   // partitions writing into it are done, in a fixed order. The result depends on T only, never
   // on timing: the threads (a ThreadTeam) take the partitions in turn, whichever is free.
   static constexpr int32_t kBlock = 64;             // particles per block of the sweep
-  // Partitions per thread of params.threads: 2 and 4 (each spilling into the next, more deferred
-  // integrations) measured 0.92-0.97 x and 0.85-0.90 x of one on settle and penetrate.
-  static constexpr int kPartsPerThread = 1;
   static constexpr size_t kParallelMin = 1024;      // fewer particles: partitions run in turn
   static constexpr long long kRebalanceSteps = 50;  // re-balance the partitions this often
   // The automatic touch test: every kTouchRetuneSteps steps, one untimed step and then

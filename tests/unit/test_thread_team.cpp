@@ -27,27 +27,6 @@ TEST_CASE("thread team: every member runs the body once per run, the caller as m
   }
 }
 
-TEST_CASE("thread team: after a barrier every member sees what the others wrote before it", "[core][threads]") {
-  ThreadTeam team(2);
-  std::vector<long> slot(2, 0);
-  long mismatches = 0;
-  std::atomic<long> seen_total{0};
-  for (long round = 1; round <= 500; ++round) {
-    team.run([&](int member) {
-      slot[member] = round * 10 + member;
-      team.barrier();
-      const long other = slot[1 - member];
-      if (other != round * 10 + (1 - member)) ++mismatches;  // only member 0 or 1 writes its own
-      seen_total += other;
-      team.barrier();  // nobody writes the next round's slot before both have read
-    });
-  }
-  CHECK(mismatches == 0);
-  long expected = 0;
-  for (long round = 1; round <= 500; ++round) expected += (round * 10 + 1) + (round * 10);
-  CHECK(seen_total.load() == expected);
-}
-
 TEST_CASE("thread team: a published value is seen with what was written before it", "[core][threads]") {
   ThreadTeam team(2);
   TeamSignal ready;
