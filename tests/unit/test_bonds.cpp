@@ -403,6 +403,41 @@ TEST_CASE("a bonded pair pressed and sheared: bond and linear contact act in par
   }
 }
 
+TEST_CASE("a bonded pair sheared past its contact's slip limit: the contact slides at mu fn, fused or not",
+          "[bonds][analytic][fused]") {
+  // Pressed by delta = 1e-5 m, then sheared by u = 1.5e-5 m: the contact (kn = ks = 1e6 N/m,
+  // mu = 0.5) sticks up to 0.5 kn delta / ks = 5e-6 m and then slides with its shear force at
+  // mu kn delta (about 5 N), while the strong bond stays elastic, -ks_b A u. The fused lanes cap the shear
+  // force only in a batch with a sliding lane: this pair's is one.
+  const double kn_c = 1e6, v = 1e-3, dt = 1e-6;
+  for (const bool fused : {true, false}) {
+    CAPTURE(fused);
+    World w = bonded_pair(props(4e10, 4e10, 1e12, 1e12), dt);
+    w.fuse_bonded_contacts = fused;
+    w.p.vel[1] = Vec3(-v, 0, 0);
+    w.run(10000);
+    const double delta = 2 * kR - (w.p.pos[1].x() - w.p.pos[0].x());
+    REQUIRE(delta == Approx(1e-5).epsilon(1e-9));
+    w.p.vel[1] = Vec3(0, v, 0);
+    // The limit follows the overlap, which shrinks a little as the pair shears (by u^2 / 4R).
+    double overlap = delta, ratio_max = 0.0;
+    for (int s = 0; s < 15000; ++s) {
+      overlap = 2 * kR - (w.p.pos[1] - w.p.pos[0]).norm();  // at the force evaluation
+      w.step();
+      REQUIRE(w.contacts.size() == 1);
+      ratio_max = std::max(ratio_max, w.contacts.shear[0].norm() / (0.5 * kn_c * overlap));
+    }
+    const double u = w.p.pos[1].y() - w.p.pos[0].y();
+    CHECK(u == Approx(1.5e-5).epsilon(1e-9));
+    const double slide = 0.5 * kn_c * overlap;
+    CHECK(ratio_max == Approx(1.0).epsilon(1e-12));                 // never above the limit
+    CHECK(w.contacts.shear[0].norm() == Approx(slide).epsilon(1e-12));  // sliding at it,
+    CHECK(w.contacts.shear[0].y() < -0.999 * slide);                     // against the motion
+    CHECK(w.p.force[1].y() == Approx(-(4e10 * kArea * u + slide)).epsilon(2e-3));
+    CHECK(w.bonds.state[0] == kBondIntact);
+  }
+}
+
 TEST_CASE("bonded contacts fused into the bond lanes follow the separate form to rounding", "[bonds][fused]") {
   // A loaded bonded sample (1210 particles, two partitions) stirred and run both ways: the same
   // law on the same pairs, only the order of each particle's sums differs, so the states agree to
