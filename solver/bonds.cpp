@@ -199,47 +199,17 @@ CONEDEM_BOND_LAW_CLONES void bond_law(BondBatch& b, int m, double dt, double bet
   }
   if constexpr (kContact) {
     // The contact: stored shear force turned with the contact plane and incremented, Coulomb
-    // slip, the force on j (pair_law's operations, lane_coulomb_contact's in three passes). A
-    // bonded pair's contact seldom slips (about one lane in a thousand on the bonded model), so
-    // the slip's square root and division run only for a batch with a slipping lane.
-    int slipping_lanes = 0;
-#pragma omp simd reduction(+ : slipping_lanes)
+    // slip, the force on j (pair_law's operations).
+#pragma omp simd
     for (int q = 0; q < m; ++q) {
       const Lane3 n{b.dx[q], b.dy[q], b.dz[q]};
       const Lane3 g = lane_turned_in_tangent_plane({b.csx[q], b.csy[q], b.csz[q]}, n, b.spin[q]);
       const double ksdt = b.cks[q] * dt;
-      const double gx = g.x - ksdt * b.vtx[q], gy = g.y - ksdt * b.vty[q], gz = g.z - ksdt * b.vtz[q];
-      const double fs_max = b.cmu[q] * std::abs(b.cfn[q]);
-      const bool slipping = (gx * gx + gy * gy) + gz * gz > fs_max * fs_max;
-      b.csx[q] = gx, b.csy[q] = gy, b.csz[q] = gz;
-      b.cslip[q] = slipping ? 1.0 : 0.0;
-      slipping_lanes += slipping;
-    }
-    if (slipping_lanes > 0) {
-#pragma omp simd
-      for (int q = 0; q < m; ++q) {
-        const double gx = b.csx[q], gy = b.csy[q], gz = b.csz[q];
-        const double cut = b.cmu[q] * std::abs(b.cfn[q]) / std::sqrt((gx * gx + gy * gy) + gz * gz);
-        const bool slipping = b.cslip[q] != 0.0;
-        b.csx[q] = slipping ? gx * cut : gx;
-        b.csy[q] = slipping ? gy * cut : gy;
-        b.csz[q] = slipping ? gz * cut : gz;
-      }
-    }
-#pragma omp simd
-    for (int q = 0; q < m; ++q) {
-      const double nx = b.dx[q], ny = b.dy[q], nz = b.dz[q];
-      const double gx = b.csx[q], gy = b.csy[q], gz = b.csz[q];
-      const double fn = b.cfn[q];
-      double fx = fn * nx + gx, fy = fn * ny + gy, fz = fn * nz + gz;
-      if constexpr (kShearDash) {
-        const double cs = b.ccs[q];
-        const bool slipping = b.cslip[q] != 0.0;
-        const double ex = fx - cs * b.vtx[q], ey = fy - cs * b.vty[q], ez = fz - cs * b.vtz[q];
-        fx = slipping ? fx : ex;
-        fy = slipping ? fy : ey;
-        fz = slipping ? fz : ez;
-      }
+      const Lane3 vt{b.vtx[q], b.vty[q], b.vtz[q]};
+      const LaneContactForce c = lane_coulomb_contact<kShearDash>(
+          {g.x - ksdt * vt.x, g.y - ksdt * vt.y, g.z - ksdt * vt.z}, n, b.cfn[q], b.cmu[q], vt, kShearDash ? b.ccs[q] : 0.0);
+      const double gx = c.shear.x, gy = c.shear.y, gz = c.shear.z;
+      const double fx = c.force.x, fy = c.force.y, fz = c.force.z;
       const bool touching = b.chas[q] != 0.0 && b.cov[q] > 0.0;
       b.csx[q] = touching ? gx : 0.0;
       b.csy[q] = touching ? gy : 0.0;

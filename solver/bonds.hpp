@@ -74,7 +74,7 @@ struct BondBatch {
   alignas(64) double ckn[kSize], cks[kSize], cmu[kSize], ccn[kSize], ccs[kSize];
   alignas(64) double csx[kSize], csy[kSize], csz[kSize];
   alignas(64) double cov[kSize], cfn[kSize], cfx[kSize], cfy[kSize], cfz[kSize];
-  alignas(64) double chas[kSize], lawd[kSize], ctouch[kSize], cslip[kSize];
+  alignas(64) double chas[kSize], lawd[kSize], ctouch[kSize];
 };
 
 inline double bond_area(double rb) { return M_PI * rb * rb; }

@@ -348,12 +348,6 @@ void World::plan_lists() {
   bond_by_i_.resize(nb);
   fill_.assign(bb_first_.begin(), bb_first_.end() - 1);
   for (size_t k = 0; k < nb; ++k) bond_by_i_[fill_[bonds.i[k]]++] = static_cast<int32_t>(k);
-  // Every particle's bond count (either end), for the partition balance.
-  bond_count_.assign(static_cast<size_t>(n), 0);
-  for (size_t k = 0; k < nb; ++k) {
-    ++bond_count_[bonds.i[k]];
-    ++bond_count_[bonds.j[k]];
-  }
   planned_bonds_ = nb;
   // Fused bonded contacts: each bond's pair found among i's candidates (a short run), one bond
   // per pair; the touch test then skips those pairs.
@@ -394,7 +388,6 @@ void World::plan(bool structure) {
   // The lists by particle change with the lists only; a re-balance between two rebuilds
   // recomputes the partitions alone.
   if (structure) plan_lists();
-  const std::vector<int32_t>& bond_count = bond_count_;
 
   bool bounds_ok = bounds_valid_ && part_bounds_.size() == static_cast<size_t>(T) + 1 && part_bounds_[0] == 0 &&
                    part_bounds_.back() == n;
@@ -421,7 +414,11 @@ void World::plan(bool structure) {
             const double rs = ri + p.radius[j];
             w += (p.pos[j] - xi).squaredNorm() < rs * rs ? 5.0 : 1.0;
           }
-          weight_[i] += w + 7.0 * bond_count[i];
+          // A bond's lane runs in the partition of its first particle (bond_block), loads onto
+          // the second included: the whole bond weighs there. (7 on each end had the same mean,
+          // but put half of the bonds across a boundary on the wrong side: on the bonded model
+          // the first partition ran 6 % more bond lanes than it was given.)
+          weight_[i] += w + 14.0 * (bb_first_[i + 1] - bb_first_[i]);
         }
       };
       ThreadTeam* const team = static_cast<size_t>(n) >= kParallelMin ? team_.get(params.threads) : nullptr;

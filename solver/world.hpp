@@ -326,7 +326,6 @@ class World {
   std::vector<int32_t> new_wall_, new_particle_;
   std::vector<std::vector<int32_t>> wall_parts_;
   std::vector<double> weight_;
-  std::vector<int32_t> bond_count_;
   mutable std::vector<double> kt_, kr_;
 };
 

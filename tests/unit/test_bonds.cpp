@@ -407,8 +407,7 @@ TEST_CASE("a bonded pair sheared past its contact's slip limit: the contact slid
           "[bonds][analytic][fused]") {
   // Pressed by delta = 1e-5 m, then sheared by u = 1.5e-5 m: the contact (kn = ks = 1e6 N/m,
   // mu = 0.5) sticks up to 0.5 kn delta / ks = 5e-6 m and then slides with its shear force at
-  // mu kn delta (about 5 N), while the strong bond stays elastic, -ks_b A u. The fused lanes cap the shear
-  // force only in a batch with a sliding lane: this pair's is one.
+  // mu kn delta (about 5 N), while the strong bond stays elastic, -ks_b A u.
   const double kn_c = 1e6, v = 1e-3, dt = 1e-6;
   for (const bool fused : {true, false}) {
     CAPTURE(fused);
