@@ -417,7 +417,7 @@ void World::plan(bool structure) {
           // A bond's lane runs in the partition of its first particle (bond_block), loads onto
           // the second included: the whole bond weighs there. (7 on each end had the same mean,
           // but put half of the bonds across a boundary on the wrong side: on the bonded model
-          // the first partition ran 6 % more bond lanes than it was given.)
+          // the first of two partitions then took 3-14 % longer than the second.)
           weight_[i] += w + 14.0 * (bb_first_[i + 1] - bb_first_[i]);
         }
       };
