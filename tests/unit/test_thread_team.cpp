@@ -59,11 +59,9 @@ TEST_CASE("thread team: chunks split the same way for any team size; a member's 
                         }),
                         "member failed");
       // The team still works afterwards.
-      int ran = 0;
       std::atomic<int> count{0};
       team.run([&](int) { ++count; });
-      ran = count.load();
-      CHECK(ran == size);
+      CHECK(count.load() == size);
     }
   }
 }
