@@ -41,15 +41,15 @@ inline void cpu_relax() {
 
 // Returns once `word` no longer holds `seen`: a short spin first (a wake-up from the kernel costs
 // tens of microseconds on a virtual machine), then sleep.
-void ThreadTeam::wait_change(std::atomic<uint32_t>& word, uint32_t seen) {
-  if (kSpinNs > 0) {
+void ThreadTeam::wait_change(std::atomic<uint32_t>& word, uint32_t seen, long spin_ns) {
+  if (spin_ns > 0) {
     const auto t0 = std::chrono::steady_clock::now();
     do {
       for (int k = 0; k < 16; ++k) {
         if (word.load(std::memory_order_acquire) != seen) return;
         cpu_relax();
       }
-    } while (std::chrono::steady_clock::now() - t0 < std::chrono::nanoseconds(kSpinNs));
+    } while (std::chrono::steady_clock::now() - t0 < std::chrono::nanoseconds(spin_ns));
   }
   while (word.load(std::memory_order_acquire) == seen) {
     sleepers_.fetch_add(1, std::memory_order_seq_cst);
@@ -104,9 +104,13 @@ void ThreadTeam::launch(Call call, void* ctx) {
 }
 
 void ThreadTeam::worker(int member) {
+  using clock = std::chrono::steady_clock;
   uint32_t seen = 0;
+  long spin_ns = kSpinNs;
   for (;;) {
-    wait_change(start_, seen);
+    const auto t0 = clock::now();
+    wait_change(start_, seen, spin_ns);
+    spin_ns = clock::now() - t0 < std::chrono::nanoseconds(kLaunchSpinNs) ? kLaunchSpinNs : kSpinNs;
     seen = start_.load(std::memory_order_acquire);
     if (stop_) return;
     invoke(member);

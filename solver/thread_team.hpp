@@ -4,7 +4,8 @@
 // (a futex) instead of spinning: on the two-core virtual machines this project runs on, the two
 // cores share one physical core's resources, and a thread spinning at a barrier slows the one
 // still working by 20-40 % (docs/benchmarks.md, "Threads that wait without spinning"), more than
-// the sleep and wake-up cost. Not for whole independent runs (solver/parallel.hpp).
+// the sleep and wake-up cost (after a short spin; a worker between two closely following runs
+// spins longer, see kLaunchSpinNs). Not for whole independent runs (solver/parallel.hpp).
 #include <atomic>
 #include <cstdint>
 #include <exception>
@@ -66,7 +67,7 @@ class ThreadTeam {
   void launch(Call call, void* ctx);
   void worker(int member);
   void invoke(int member);
-  void wait_change(std::atomic<uint32_t>& word, uint32_t seen);
+  void wait_change(std::atomic<uint32_t>& word, uint32_t seen, long spin_ns = kSpinNs);
   void bump(std::atomic<uint32_t>& word);
 
   int size_ = 1;
@@ -86,6 +87,14 @@ class ThreadTeam {
   // throughout), about the time between two steps' sweeps; longer spins only between runs did
   // not help (docs/benchmarks.md).
   static constexpr long kSpinNs = 20000;
+  // A worker waiting for the next run spins longer, up to kLaunchSpinNs, while runs follow each
+  // other that closely (the previous wait was shorter): then it seldom sleeps between two steps.
+  // A sleeping worker was woken late, by 0.8-1 ms, in about one step in ten of the host's slow
+  // spells, and each time the caller swept both partitions alone; in a step loop this wait is
+  // the caller's serial part between two sweeps plus the partitions' imbalance, 20-50 us. After
+  // a longer wait (the world idle, or more threads than cores) the next spin is kSpinNs again, so
+  // an idle team does not keep a core busy (docs/benchmarks.md, "A worker that stays awake").
+  static constexpr long kLaunchSpinNs = 200000;
 };
 
 // A World's team, made when first needed: copying a world does not share (or copy) its

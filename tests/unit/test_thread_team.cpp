@@ -2,7 +2,9 @@
 #include <catch2/catch.hpp>
 
 #include <atomic>
+#include <chrono>
 #include <stdexcept>
+#include <thread>
 #include <vector>
 
 #include "solver/bench.hpp"
@@ -25,6 +27,23 @@ TEST_CASE("thread team: every member runs the body once per run, the caller as m
       CHECK(who[0] == std::this_thread::get_id());
     }
   }
+}
+
+TEST_CASE("thread team: runs close together and far apart all start every member (spin, then sleep)",
+          "[core][threads]") {
+  // Pauses below, around and above the worker's spins (kSpinNs, kLaunchSpinNs), in an order that
+  // takes its spin budget both ways: a wake-up lost on any path would leave a run unfinished.
+  ThreadTeam team(3);
+  const std::vector<long> pauses_us = {0, 5, 50, 150, 400, 0, 2000, 0, 0, 250, 10, 1000, 0};
+  std::vector<int> calls(3, 0);
+  int rounds = 0;
+  for (int repeat = 0; repeat < 4; ++repeat)
+    for (const long us : pauses_us) {
+      std::this_thread::sleep_for(std::chrono::microseconds(us));
+      team.run([&](int member) { ++calls[member]; });
+      ++rounds;
+    }
+  for (int m = 0; m < 3; ++m) CHECK(calls[m] == rounds);
 }
 
 TEST_CASE("thread team: a published value is seen with what was written before it", "[core][threads]") {
