@@ -511,6 +511,7 @@ void World::contact_props(const int32_t* first, const int32_t* second, const int
       mu[q] = pp.mu;
     }
   if constexpr (kNormalDash || kShearDash) {
+    if (constant_dashpots<kNormalDash, kShearDash>()) return;  // the batches hold them (sweep_partition)
     const double zeta_n = params.damping_normal_ratio, zeta_s = params.damping_shear_ratio;
     const double cn_pp = params.dashpot_normal_pp_n_s_m;
     const bool need_meff = kShearDash || !(cn_pp > 0.0);
@@ -555,6 +556,10 @@ void World::sweep_partition(int t) {
   uint8_t* const flag = c_flag_.data();
   const ForceSink sink{force, torque, sc.spill.data(), pl.end};
   PairBatch& pb = sc.batch[0];
+  if (constant_dashpots<kNormalDash, kShearDash>()) {
+    std::fill(pb.cn, pb.cn + PairBatch::kSize, params.dashpot_normal_pp_n_s_m);
+    std::fill(sc.bond_batch[0].ccn, sc.bond_batch[0].ccn + BondBatch::kSize, params.dashpot_normal_pp_n_s_m);
+  }
 
   const double dt = dt_s;
   const double zeta_n = params.damping_normal_ratio, zeta_s = params.damping_shear_ratio;
@@ -686,19 +691,23 @@ void World::sweep_partition(int t) {
           const int touching = d.squaredNorm() < rsum * rsum;
           if constexpr (decltype(branch)::value) {
             if (!touching) {
-              if (flag[k]) shear[k].setZero();
-              flag[k] = 0;
+              if (flag[k]) {
+                shear[k].setZero();
+                flag[k] = 0;
+              }
               continue;
             }
-            flag[k] = 1;
+            if (!flag[k]) flag[k] = 1;
           }
           pb.dx[m] = d.x();
           pb.dy[m] = d.y();
           pb.dz[m] = d.z();
           pb.pair[m] = k;
           if constexpr (!decltype(branch)::value) {
-            if (flag[k] & (touching ^ 1)) shear[k].setZero();
-            flag[k] = static_cast<uint8_t>(touching);
+            if (flag[k] != touching) {
+              if (!touching) shear[k].setZero();
+              flag[k] = static_cast<uint8_t>(touching);
+            }
           }
           m += touching;
           if (m == PairBatch::kSize) {

@@ -267,6 +267,13 @@ class World {
   template <bool kNormalDash, bool kShearDash>
   void contact_props(const int32_t* first, const int32_t* second, int n, double* kn, double* ks, double* mu,
                      double* cn, double* cs) const;
+  // One material and an absolute normal dashpot without a shear dashpot: every pair's dashpot is
+  // the same constant, which sweep_partition fills into its batches once, so that contact_props
+  // has nothing to do per pair.
+  template <bool kNormalDash, bool kShearDash>
+  bool constant_dashpots() const {
+    return kNormalDash && !kShearDash && uniform_material_ && params.dashpot_normal_pp_n_s_m > 0.0;
+  }
   void force_sweep();
   bool choose_touch_test();  // this step's touch test; true when the probe times its sweep
   void plan(bool structure = true);  // structure: the lists by particle too (plan_lists), else the partitions only

@@ -56,10 +56,13 @@ struct ImpactResult {
 };
 
 // Two identical spheres approaching head-on, each at speed v, measured until they separate.
-ImpactResult pair_impact(double kn_ball, double v, double damping_ratio, double dt) {
+// damping_ratio: the normal dashpot as a fraction of critical; dashpot_n_s_m > 0 instead gives
+// its coefficient outright (the peer decks' form).
+ImpactResult pair_impact(double kn_ball, double v, double damping_ratio, double dt, double dashpot_n_s_m = 0.0) {
   World w = bare_world(kn_ball, kn_ball, 0.0);
   w.params.dt_fixed_s = dt;
   w.params.damping_normal_ratio = damping_ratio;
+  w.params.dashpot_normal_pp_n_s_m = dashpot_n_s_m;
   const double r = 0.005;
   w.add_particle(Vec3(-r - 1e-6, 0, 0), r, 2650, 0);
   w.add_particle(Vec3(r + 1e-6, 0, 0), r, 2650, 0);
@@ -97,6 +100,19 @@ TEST_CASE("normal impact with a viscous dashpot rebounds with e = exp(-zeta pi /
   const double e = std::exp(-zeta * kPi / std::sqrt(1 - zeta * zeta));
   CHECK(e == Approx(0.5).epsilon(1e-6));
   CHECK(res.rebound_speed / 0.2 == Approx(e).epsilon(3e-3));
+}
+
+TEST_CASE("an absolute pair dashpot c_n = 2 zeta sqrt(m* k_n) rebounds with the same e", "[core][analytic]") {
+  // Reference: the damped oscillator again, its dashpot given in N s/m (one material and no shear
+  // dashpot: the batches hold the constant, contact_props skips it). e = 0.5 and e = 0.8.
+  const double r = 0.005, m_star = sphere_mass(r, 2650) / 2, kn = 1e6;  // balls of 2e6 in series
+  const double dt = kPi * std::sqrt(m_star / kn) / 2000;
+  for (const double zeta : {0.215453762, 0.0708}) {
+    const double c_n = 2.0 * zeta * std::sqrt(m_star * kn);
+    const ImpactResult res = pair_impact(2e6, 0.2, 0.0, dt, c_n);
+    const double e = std::exp(-zeta * kPi / std::sqrt(1 - zeta * zeta));
+    CHECK(res.rebound_speed / 0.2 == Approx(e).epsilon(3e-3));
+  }
 }
 
 TEST_CASE("sphere-wall normal impact: duration pi sqrt(m/kn), elastic rebound", "[core][analytic]") {
