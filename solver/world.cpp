@@ -451,9 +451,19 @@ void World::plan(bool structure) {
     pl.begin = part_bounds_[t];
     pl.end = part_bounds_[t + 1];
     pl.hi = pl.end - 1;
-    for (int32_t i = pl.begin; i < pl.end; ++i) {
-      if (c_first_[i + 1] > c_first_[i]) pl.hi = std::max(pl.hi, contacts.j[c_first_[i + 1] - 1]);
-      for (int32_t q = bb_first_[i]; q < bb_first_[i + 1]; ++q) pl.hi = std::max(pl.hi, bonds.j[bond_by_i_[q]]);
+    // Per block of the sweep, the largest particle index it writes to (its pairs' and bonds'
+    // second particles): the sweep zeroes the owned forces up to it before the block runs.
+    LineVector<int32_t>& block_hi = scratch_[t].block_hi;
+    block_hi.clear();
+    for (int32_t i0 = pl.begin; i0 < pl.end; i0 += kBlock) {
+      const int32_t i1 = std::min(pl.end, i0 + kBlock);
+      int32_t hi = i1 - 1;
+      for (int32_t i = i0; i < i1; ++i) {
+        if (c_first_[i + 1] > c_first_[i]) hi = std::max(hi, contacts.j[c_first_[i + 1] - 1]);
+        for (int32_t q = bb_first_[i]; q < bb_first_[i + 1]; ++q) hi = std::max(hi, bonds.j[bond_by_i_[q]]);
+      }
+      block_hi.push_back(hi);
+      pl.hi = std::max(pl.hi, hi);
     }
     pl.defer_hi = std::min(defer, pl.end - 1);
     defer = std::max(defer, pl.hi);
@@ -567,13 +577,12 @@ void World::sweep_partition(int t) {
 
   int32_t zeroed = pl.begin;  // force and torque of owned particles below this are initialised
   size_t wp = pl.wall_begin;
+  const int32_t* block_hi = sc.block_hi.data();
   for (int32_t i0 = pl.begin; i0 < pl.end;) {
     const int32_t i1 = std::min(pl.end, i0 + kBlock);
-    // Forces of owned particles that this block writes to start from zero.
-    int32_t lim = i1 - 1;  // largest particle index this block writes to
-    for (int32_t i = i0; i < i1; ++i)
-      if (c_first_[i + 1] > c_first_[i]) lim = std::max(lim, cj[c_first_[i + 1] - 1]);
-    for (int32_t q = bb_first_[i0]; q < bb_first_[i1]; ++q) lim = std::max(lim, bonds.j[bond_by_i_[q]]);
+    // Forces of owned particles that this block writes to start from zero (the largest index it
+    // writes to was found by plan()).
+    const int32_t lim = *block_hi++;
     for (const int32_t z = std::min(lim, pl.end - 1); zeroed <= z; ++zeroed) {
       force[zeroed].setZero();
       torque[zeroed].setZero();
