@@ -84,8 +84,8 @@ class ThreadTeam {
   alignas(64) std::atomic<int> sleepers_{0};      // members in (or about to enter) a futex wait
   // How long a waiting member spins before it sleeps: 20 us measured best on the settle problem
   // (3.2e7 particle-steps/s on two threads against 3.0e7 without a spin and 2.75e7 spinning
-  // throughout), about the time between two steps' sweeps; longer spins only between runs did
-  // not help (docs/benchmarks.md).
+  // throughout), about the time between two steps' sweeps; longer spins for every wait of the
+  // worker or the caller did not help (docs/benchmarks.md). The one longer spin kept is below.
   static constexpr long kSpinNs = 20000;
   // A worker waiting for the next run spins longer, up to kLaunchSpinNs, while runs follow each
   // other that closely (the previous wait was shorter): then it seldom sleeps between two steps.
