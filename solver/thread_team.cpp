@@ -44,12 +44,17 @@ inline void cpu_relax() {
 void ThreadTeam::wait_change(std::atomic<uint32_t>& word, uint32_t seen, long spin_ns) {
   if (spin_ns > 0) {
     const auto t0 = std::chrono::steady_clock::now();
-    do {
+    for (;;) {
       for (int k = 0; k < 16; ++k) {
         if (word.load(std::memory_order_acquire) != seen) return;
         cpu_relax();
       }
-    } while (std::chrono::steady_clock::now() - t0 < std::chrono::nanoseconds(spin_ns));
+      const auto waited = std::chrono::steady_clock::now() - t0;
+      if (waited >= std::chrono::nanoseconds(spin_ns)) break;
+      // Past the short spin, hand the core to any other thread that is ready to run (more
+      // threads than cores): with none, the call returns at once and the spin goes on.
+      if (waited >= std::chrono::nanoseconds(kSpinNs)) std::this_thread::yield();
+    }
   }
   while (word.load(std::memory_order_acquire) == seen) {
     sleepers_.fetch_add(1, std::memory_order_seq_cst);

@@ -93,7 +93,9 @@ class ThreadTeam {
   // spells, and each time the caller swept both partitions alone; in a step loop this wait is
   // the caller's serial part between two sweeps plus the partitions' imbalance, 20-50 us. After
   // a longer wait (the world idle, or more threads than cores) the next spin is kSpinNs again, so
-  // an idle team does not keep a core busy (docs/benchmarks.md, "A worker that stays awake").
+  // an idle team does not keep a core busy; past kSpinNs the spin yields the core to any thread
+  // ready to run, so that two such teams on the same cores do not spin against each other's work
+  // (docs/benchmarks.md, "A worker that stays awake between steps").
   static constexpr long kLaunchSpinNs = 200000;
 };
 
