@@ -275,20 +275,24 @@ inline void gather_bonds(BondBatch& b, int m, const BondList& bl, const Particle
   const Vec3* const vel = p.vel.data();
   const Vec3* const angvel = p.angvel.data();
   const double* const radius = p.radius.data();
+  int32_t top_p = 0, top_b = 0;  // the largest indices, for the gathers' row loads
   for (int q = 0; q < m; ++q) {
-    const size_t k = static_cast<size_t>(b.bond[q]);
-    b.pi[q] = bl.i[k];
-    b.pj[q] = bl.j[k];
+    const int32_t k = b.bond[q], i = bl.i[k], j = bl.j[k];
+    b.pi[q] = i;
+    b.pj[q] = j;
+    top_p = std::max(top_p, std::max(i, j));
+    top_b = std::max(top_b, k);
   }
-  gather_rows3_diff(pos->data(), b.pi, b.pj, m, b.dx, b.dy, b.dz);
+  const RowLoads particle_rows = row_loads(top_p, p.size());
+  gather_rows3_diff(pos->data(), b.pi, b.pj, m, b.dx, b.dy, b.dz, particle_rows);
   for (int q = 0; q < m; ++q) {
     b.ri[q] = radius[b.pi[q]];
     b.rj[q] = radius[b.pj[q]];
   }
-  gather_rows3(vel->data(), b.pi, m, b.vix, b.viy, b.viz);
-  gather_rows3(vel->data(), b.pj, m, b.vjx, b.vjy, b.vjz);
-  gather_rows3(angvel->data(), b.pi, m, b.wix, b.wiy, b.wiz);
-  gather_rows3(angvel->data(), b.pj, m, b.wjx, b.wjy, b.wjz);
+  gather_rows3(vel->data(), b.pi, m, b.vix, b.viy, b.viz, particle_rows);
+  gather_rows3(vel->data(), b.pj, m, b.vjx, b.vjy, b.vjz, particle_rows);
+  gather_rows3(angvel->data(), b.pi, m, b.wix, b.wiy, b.wiz, particle_rows);
+  gather_rows3(angvel->data(), b.pj, m, b.wjx, b.wjy, b.wjz, particle_rows);
   for (int q = 0; q < m; ++q) {
     const size_t k = static_cast<size_t>(b.bond[q]);
     b.rb[q] = bl.radius[k];
@@ -302,8 +306,8 @@ inline void gather_bonds(BondBatch& b, int m, const BondList& bl, const Particle
     b.fn[q] = bl.fn[k];
     b.mt[q] = bl.mt[k];
   }
-  gather_rows3(bl.fs.data()->data(), b.bond, m, b.fsx, b.fsy, b.fsz);
-  gather_rows3(bl.mb.data()->data(), b.bond, m, b.mbx, b.mby, b.mbz);
+  gather_rows3(bl.fs.data()->data(), b.bond, m, b.fsx, b.fsy, b.fsz, row_loads(top_b, bl.fs.size()));
+  gather_rows3(bl.mb.data()->data(), b.bond, m, b.mbx, b.mby, b.mbz, row_loads(top_b, bl.mb.size()));
 }
 
 // The law's outcome for lane q back into bond k: broken for good, or its new forces and moments.
@@ -376,7 +380,9 @@ void World::bond_block(int t, int32_t i0, int32_t i1) {
     gather_bonds(b, m, bonds, p);
     if (fused) {
       // The bonded pairs' contacts in the same lanes: their stored shear forces and properties.
-      gather_rows3(shear->data(), b.cidx, m, b.csx, b.csy, b.csz);
+      int32_t top_c = 0;
+      for (int q = 0; q < m; ++q) top_c = std::max(top_c, b.cidx[q]);
+      gather_rows3(shear->data(), b.cidx, m, b.csx, b.csy, b.csz, row_loads(top_c, contacts.shear.size()));
       contact_props<kNormalDash, kShearDash>(b.pi, b.pj, m, b.ckn, b.cks, b.cmu, b.ccn, b.ccs);
       bond_law<true, kNormalDash, kShearDash>(b, m, dt_s, bonds.moment_factor);
       // Branch-free (about one bonded pair in five does not touch, at random): every lane with a

@@ -28,12 +28,13 @@ void rows3_diff_scalar(const double* rows, const int32_t* ia, const int32_t* ib,
   }
 }
 
+template <bool kWide>
 __attribute__((target("avx2"))) void rows3_avx2(const double* rows, const int32_t* idx, int m, double* x, double* y,
                                                double* z) {
   int q = 0;
   for (; q + 4 <= m; q += 4) {
     __m256d vx, vy, vz;
-    columns4(rows, idx + q, vx, vy, vz);
+    columns4<kWide>(rows, idx + q, vx, vy, vz);
     _mm256_storeu_pd(x + q, vx);
     _mm256_storeu_pd(y + q, vy);
     _mm256_storeu_pd(z + q, vz);
@@ -41,13 +42,14 @@ __attribute__((target("avx2"))) void rows3_avx2(const double* rows, const int32_
   rows3_scalar(rows, idx + q, m - q, x + q, y + q, z + q);
 }
 
+template <bool kWide>
 __attribute__((target("avx2"))) void rows3_diff_avx2(const double* rows, const int32_t* ia, const int32_t* ib, int m,
                                                     double* x, double* y, double* z) {
   int q = 0;
   for (; q + 4 <= m; q += 4) {
     __m256d ax, ay, az, bx, by, bz;
-    columns4(rows, ia + q, ax, ay, az);
-    columns4(rows, ib + q, bx, by, bz);
+    columns4<kWide>(rows, ia + q, ax, ay, az);
+    columns4<kWide>(rows, ib + q, bx, by, bz);
     _mm256_storeu_pd(x + q, _mm256_sub_pd(bx, ax));
     _mm256_storeu_pd(y + q, _mm256_sub_pd(by, ay));
     _mm256_storeu_pd(z + q, _mm256_sub_pd(bz, az));
@@ -58,21 +60,21 @@ __attribute__((target("avx2"))) void rows3_diff_avx2(const double* rows, const i
 using Rows3 = void (*)(const double*, const int32_t*, int, double*, double*, double*);
 using Rows3Diff = void (*)(const double*, const int32_t*, const int32_t*, int, double*, double*, double*);
 
-// Chosen once, from what the processor running the binary supports.
+// Chosen once, from what the processor running the binary supports: [RowLoads].
 const bool kHasAvx2 = cpu_has_avx2();
-const Rows3 kRows3 = kHasAvx2 ? rows3_avx2 : rows3_scalar;
-const Rows3Diff kRows3Diff = kHasAvx2 ? rows3_diff_avx2 : rows3_diff_scalar;
-
+const Rows3 kRows3[2] = {kHasAvx2 ? rows3_avx2<false> : rows3_scalar, kHasAvx2 ? rows3_avx2<true> : rows3_scalar};
+const Rows3Diff kRows3Diff[2] = {kHasAvx2 ? rows3_diff_avx2<false> : rows3_diff_scalar,
+                                 kHasAvx2 ? rows3_diff_avx2<true> : rows3_diff_scalar};
 
 }  // namespace
 
-void gather_rows3(const double* rows, const int32_t* idx, int m, double* x, double* y, double* z) {
-  kRows3(rows, idx, m, x, y, z);
+void gather_rows3(const double* rows, const int32_t* idx, int m, double* x, double* y, double* z, RowLoads loads) {
+  kRows3[loads == RowLoads::kWide](rows, idx, m, x, y, z);
 }
 
 void gather_rows3_diff(const double* rows, const int32_t* ia, const int32_t* ib, int m, double* x, double* y,
-                       double* z) {
-  kRows3Diff(rows, ia, ib, m, x, y, z);
+                       double* z, RowLoads loads) {
+  kRows3Diff[loads == RowLoads::kWide](rows, ia, ib, m, x, y, z);
 }
 
 }  // namespace conedem

@@ -12,14 +12,24 @@ namespace conedem {
 #define CONEDEM_AVX2 __attribute__((target("avx2"), always_inline)) inline
 #define CONEDEM_AVX2_LAMBDA __attribute__((target("avx2"), always_inline))
 
-// Four rows of a Vec3 array (by index) as x, y, z vectors: each row loaded whole by a masked load
-// that never touches its fourth element (so the array's last row is safe), then transposed.
+// Four rows of a Vec3 array (by index) as x, y, z vectors: each row loaded whole, then
+// transposed. kWide: by one 32-byte load per row, whose fourth double (the next row's first) is
+// dropped, so no index may be the array's last row; else by masked loads that never touch the
+// fourth double (safe for any row, but dearer: docs/benchmarks.md, "Whole-row loads").
+template <bool kWide>
 CONEDEM_AVX2 void columns4(const double* rows, const int32_t* idx, __m256d& x, __m256d& y, __m256d& z) {
-  const __m256i three = _mm256_set_epi64x(0, -1, -1, -1);
-  const __m256d r0 = _mm256_maskload_pd(rows + 3 * static_cast<size_t>(idx[0]), three);
-  const __m256d r1 = _mm256_maskload_pd(rows + 3 * static_cast<size_t>(idx[1]), three);
-  const __m256d r2 = _mm256_maskload_pd(rows + 3 * static_cast<size_t>(idx[2]), three);
-  const __m256d r3 = _mm256_maskload_pd(rows + 3 * static_cast<size_t>(idx[3]), three);
+  const double* const p0 = rows + 3 * static_cast<size_t>(idx[0]);
+  const double* const p1 = rows + 3 * static_cast<size_t>(idx[1]);
+  const double* const p2 = rows + 3 * static_cast<size_t>(idx[2]);
+  const double* const p3 = rows + 3 * static_cast<size_t>(idx[3]);
+  __m256d r0, r1, r2, r3;
+  if constexpr (kWide) {
+    r0 = _mm256_loadu_pd(p0), r1 = _mm256_loadu_pd(p1), r2 = _mm256_loadu_pd(p2), r3 = _mm256_loadu_pd(p3);
+  } else {
+    const __m256i three = _mm256_set_epi64x(0, -1, -1, -1);
+    r0 = _mm256_maskload_pd(p0, three), r1 = _mm256_maskload_pd(p1, three);
+    r2 = _mm256_maskload_pd(p2, three), r3 = _mm256_maskload_pd(p3, three);
+  }
   const __m256d t0 = _mm256_unpacklo_pd(r0, r1);  // x0 x1 z0 z1
   const __m256d t1 = _mm256_unpackhi_pd(r0, r1);  // y0 y1 -  -
   const __m256d t2 = _mm256_unpacklo_pd(r2, r3);  // x2 x3 z2 z3

@@ -563,6 +563,7 @@ void World::sweep_partition(int t) {
   const int32_t* const cj = contacts.j.data();
   const int32_t* const ci = contacts.i.data();
   Vec3* const shear = contacts.shear.data();
+  const size_t n_particles = p.size(), n_pairs = contacts.shear.size();
   uint8_t* const flag = c_flag_.data();
   const ForceSink sink{force, torque, sc.spill.data(), pl.end};
   PairBatch& pb = sc.batch[0];
@@ -596,19 +597,23 @@ void World::sweep_partition(int t) {
       // The pair's particles and radii from its index: the touch test writes only what it
       // computed (the centre offset) and the index, so its compaction stores three values fewer
       // per candidate, while these loads run for the touching pairs only.
+      int32_t top_j = 0, top_k = 0;  // the largest indices, for the gathers' row loads (i < j)
       for (int q = 0; q < nq; ++q) {
         const int32_t k = bk[q], i = ci[k], j = cj[k];
         bi[q] = i;
         bj[q] = j;
         pb.ri[q] = radius[i];
         pb.rj[q] = radius[j];
+        top_j = std::max(top_j, j);
+        top_k = std::max(top_k, k);
       }
       // Transposing gathers (solver/gather.hpp): the batch is bound by its memory operations.
-      gather_rows3(vel->data(), bi, nq, pb.vix, pb.viy, pb.viz);
-      gather_rows3(vel->data(), bj, nq, pb.vjx, pb.vjy, pb.vjz);
-      gather_rows3(angvel->data(), bi, nq, pb.wix, pb.wiy, pb.wiz);
-      gather_rows3(angvel->data(), bj, nq, pb.wjx, pb.wjy, pb.wjz);
-      gather_rows3(shear->data(), bk, nq, pb.sx, pb.sy, pb.sz);
+      const RowLoads particle_rows = row_loads(top_j, n_particles), pair_rows = row_loads(top_k, n_pairs);
+      gather_rows3(vel->data(), bi, nq, pb.vix, pb.viy, pb.viz, particle_rows);
+      gather_rows3(vel->data(), bj, nq, pb.vjx, pb.vjy, pb.vjz, particle_rows);
+      gather_rows3(angvel->data(), bi, nq, pb.wix, pb.wiy, pb.wiz, particle_rows);
+      gather_rows3(angvel->data(), bj, nq, pb.wjx, pb.wjy, pb.wjz, particle_rows);
+      gather_rows3(shear->data(), bk, nq, pb.sx, pb.sy, pb.sz, pair_rows);
       contact_props<kNormalDash, kShearDash>(bi, bj, nq, pb.kn, pb.ks, pb.mu, pb.cn, pb.cs);
       pair_law<kNormalDash, kShearDash>(pb, nq, dt);
       if constexpr (!kExtras) {

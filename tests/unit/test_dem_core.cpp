@@ -506,9 +506,10 @@ TEST_CASE("auto time step counts every active spring", "[core][timestep]") {
 
 TEST_CASE("the sweep's transposing gathers copy and subtract rows exactly, the array's last row and every tail length included",
           "[core][gather]") {
-  // The transposed path loads four rows whole (a masked load that must not touch past the last
-  // row) and handles the m % 4 tail apart: every length 0..13 and indices that include the last
-  // row of the array, against the element-by-element copy.
+  // The transposed path loads four rows whole (masked loads that must not touch past the last
+  // row, or plain 32-byte loads where no index is the last row) and handles the m % 4 tail apart:
+  // every length 0..13, both load forms, indices that include the last row of the array, against
+  // the element-by-element copy.
   const int n_rows = 1001;
   std::vector<double> rows(3 * n_rows);
   for (size_t k = 0; k < rows.size(); ++k) rows[k] = std::sin(0.37 * static_cast<double>(k)) * 1e3 + 1e-9 * k;
@@ -517,24 +518,34 @@ TEST_CASE("the sweep's transposing gathers copy and subtract rows exactly, the a
     ia[q] = (q * 389 + 17) % n_rows;
     ib[q] = q % 3 == 0 ? n_rows - 1 : (q * 611 + 5) % n_rows;
   }
+  // Whole-row loads read one double past a row, so they are only for indices below the last row;
+  // row_loads says which form a batch may use from its largest index.
+  CHECK(row_loads(n_rows - 1, n_rows) == RowLoads::kMasked);
+  CHECK(row_loads(n_rows - 2, n_rows) == RowLoads::kWide);
+  CHECK(row_loads(0, 1) == RowLoads::kMasked);
+  std::vector<int32_t> ic(13);  // as ib, without the last row
+  for (int q = 0; q < 13; ++q) ic[q] = ib[q] == n_rows - 1 ? n_rows - 2 - q : ib[q];
   for (int m = 0; m <= 13; ++m) {
-    INFO("m = " << m);
-    std::vector<double> x(13, -1.0), y(13, -1.0), z(13, -1.0), dx(13, -1.0), dy(13, -1.0), dz(13, -1.0);
-    gather_rows3(rows.data(), ib.data(), m, x.data(), y.data(), z.data());
-    gather_rows3_diff(rows.data(), ia.data(), ib.data(), m, dx.data(), dy.data(), dz.data());
-    for (int q = 0; q < 13; ++q) {
-      const double* a = rows.data() + 3 * ia[q];
-      const double* b = rows.data() + 3 * ib[q];
-      if (q < m) {
-        CHECK(x[q] == b[0]);
-        CHECK(y[q] == b[1]);
-        CHECK(z[q] == b[2]);
-        CHECK(dx[q] == b[0] - a[0]);
-        CHECK(dy[q] == b[1] - a[1]);
-        CHECK(dz[q] == b[2] - a[2]);
-      } else {  // nothing written past m
-        CHECK(x[q] == -1.0);
-        CHECK(dz[q] == -1.0);
+    for (const RowLoads loads : {RowLoads::kMasked, RowLoads::kWide}) {
+      INFO("m = " << m << ", whole-row loads " << (loads == RowLoads::kWide));
+      const std::vector<int32_t>& ib_m = loads == RowLoads::kWide ? ic : ib;
+      std::vector<double> x(13, -1.0), y(13, -1.0), z(13, -1.0), dx(13, -1.0), dy(13, -1.0), dz(13, -1.0);
+      gather_rows3(rows.data(), ib_m.data(), m, x.data(), y.data(), z.data(), loads);
+      gather_rows3_diff(rows.data(), ia.data(), ib_m.data(), m, dx.data(), dy.data(), dz.data(), loads);
+      for (int q = 0; q < 13; ++q) {
+        const double* a = rows.data() + 3 * ia[q];
+        const double* b = rows.data() + 3 * ib_m[q];
+        if (q < m) {
+          CHECK(x[q] == b[0]);
+          CHECK(y[q] == b[1]);
+          CHECK(z[q] == b[2]);
+          CHECK(dx[q] == b[0] - a[0]);
+          CHECK(dy[q] == b[1] - a[1]);
+          CHECK(dz[q] == b[2] - a[2]);
+        } else {  // nothing written past m
+          CHECK(x[q] == -1.0);
+          CHECK(dz[q] == -1.0);
+        }
       }
     }
   }
