@@ -311,8 +311,9 @@ inline void gather_bonds(BondBatch& b, int m, const BondList& bl, const Particle
 }
 
 // The law's outcome for lane q back into bond k: broken for good, or its new forces and moments.
-// True when the bond holds (its loads on the particles are then in b.out).
-inline bool commit_bond(const BondBatch& b, int q, BondList& bl, size_t k) {
+// True when the bond holds (its loads on the particles are then in b.out). Forced inline: GCC
+// kept it a call per lane, and its stores then wait on the call (penetrate 1.01 x inlined).
+__attribute__((always_inline)) inline bool commit_bond(const BondBatch& b, int q, BondList& bl, size_t k) {
   if (b.failed[q] != 0.0) {
     bl.state[k] = b.failed[q] == 1.0 ? kBondBrokenTension : kBondBrokenShear;
     bl.fn[k] = 0.0;
