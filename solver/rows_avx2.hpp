@@ -60,5 +60,12 @@ CONEDEM_AVX2 void store3(double* p, __m256d v) {
   _mm_storeu_pd(p, _mm256_castpd256_pd128(v));
   _mm_store_sd(p + 2, _mm256_extractf128_pd(v, 1));
 }
+// A Vec3 as one register, kWide: by one 32-byte load whose fourth element (the next row's first
+// double, so never for an array's last row) is garbage; else load3.
+template <bool kWide>
+CONEDEM_AVX2 __m256d load_row(const double* p) {
+  if constexpr (kWide) return _mm256_loadu_pd(p);
+  else return load3(p);
+}
 
 }  // namespace conedem

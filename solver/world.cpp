@@ -807,7 +807,11 @@ void World::sweep_partition(int t) {
 void World::integrate_range(int t, int32_t i0, int32_t i1, bool add_spill) {
   if (i0 >= i1) return;
   if (kAvx2) {
-    integrate_range_avx2(t, i0, i1, add_spill);
+    // The last particle's rows are read by 16 + 8-byte loads, every other one's by one 32-byte
+    // load where the row was not just stored (its reads reach into the next row's first double).
+    const int32_t wide_end = std::min<int32_t>(i1, static_cast<int32_t>(p.size()) - 1);
+    if (i0 < wide_end) integrate_range_avx2<true>(t, i0, wide_end, add_spill);
+    if (std::max(i0, wide_end) < i1) integrate_range_avx2<false>(t, std::max(i0, wide_end), i1, add_spill);
     return;
   }
   const double dt = dt_s;
@@ -871,6 +875,7 @@ void World::integrate_range(int t, int32_t i0, int32_t i1, bool add_spill) {
 // integrate_range with each Vec3 as one AVX2 register (16 + 8-byte loads and stores, see
 // solver/rows_avx2.hpp): the same operations in the same order, component by component, so the
 // results are bit for bit the scalar loop's.
+template <bool kWide>
 __attribute__((target("avx2"))) void World::integrate_range_avx2(int t, int32_t i0, int32_t i1, bool add_spill) {
   const double dt = dt_s;
   const double alpha = params.local_damping;
@@ -885,6 +890,8 @@ __attribute__((target("avx2"))) void World::integrate_range_avx2(int t, int32_t 
     return _mm256_sub_pd(_mm256_and_pd(_mm256_cmp_pd(v, zero, _CMP_GT_OQ), one),
                          _mm256_and_pd(_mm256_cmp_pd(v, zero, _CMP_LT_OQ), one));
   };
+  // Rows stored in this step (force and torque by the sweep's scatters) keep the loads of their
+  // stores' widths (load3), so that the stores forward to them; the others are read whole.
   for (int32_t i = i0; i < i1; ++i) {
     double* const fp = p.force[i].data();
     double* const mp = p.torque[i].data();
@@ -906,10 +913,10 @@ __attribute__((target("avx2"))) void World::integrate_range_avx2(int t, int32_t 
       store3(mp, m);
     }
     double* const v = p.vel[i].data();
-    __m256d vv = load3(v);
+    __m256d vv = load_row<kWide>(v);
     if (motion[i] == kDynamic) {
       double* const w = p.angvel[i].data();
-      __m256d ww = load3(w);
+      __m256d ww = load_row<kWide>(w);
       f = _mm256_add_pd(f, _mm256_mul_pd(_mm256_set1_pd(p.mass[i]), g));
       if (alpha > 0.0) {
         f = _mm256_sub_pd(f, _mm256_mul_pd(_mm256_mul_pd(valpha, _mm256_andnot_pd(sign_bit, f)), sgn4(vv)));
@@ -922,9 +929,9 @@ __attribute__((target("avx2"))) void World::integrate_range_avx2(int t, int32_t 
       store3(w, ww);
     }
     double* const x = p.pos[i].data();
-    const __m256d xx = _mm256_add_pd(load3(x), _mm256_mul_pd(vdt, vv));
+    const __m256d xx = _mm256_add_pd(load_row<kWide>(x), _mm256_mul_pd(vdt, vv));
     store3(x, xx);
-    const __m256d d = _mm256_sub_pd(xx, load3(ref_pos_[i].data()));
+    const __m256d d = _mm256_sub_pd(xx, load_row<kWide>(ref_pos_[i].data()));
     const __m256d d2 = _mm256_mul_pd(d, d);
     const __m128d lo = _mm256_castpd256_pd128(d2);
     const double sum = (_mm_cvtsd_f64(lo) + _mm_cvtsd_f64(_mm_unpackhi_pd(lo, lo))) +

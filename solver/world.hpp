@@ -257,7 +257,8 @@ class World {
   template <bool kNormalDash, bool kShearDash, bool kExtras>
   void sweep_partition(int t);
   void integrate_range(int t, int32_t i0, int32_t i1, bool add_spill);
-  void integrate_range_avx2(int t, int32_t i0, int32_t i1, bool add_spill);  // the same, AVX2 rows
+  template <bool kWide>
+  __attribute__((target("avx2"))) void integrate_range_avx2(int t, int32_t i0, int32_t i1, bool add_spill);  // the same, AVX2 rows
   // The bond law on the intact bonds whose first particle lies in [i0, i1) (partition t's block),
   // their loads added to the particles as the contact pairs' are.
   // With fused bonded contacts (routed_) the lanes also run the linear contact of the bonded pair.
