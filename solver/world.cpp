@@ -51,8 +51,7 @@ CONEDEM_PAIR_LAW_CLONES void pair_law(PairBatch& b, int m, double dt) {
     b.ov[q] = (b.ri[q] + b.rj[q]) - dist;
   }
   // Relative velocity at the contact point (the middle of the overlap: a rigid motion of the pair
-  // gives zero there), normal force, and the stored shear force turned with the contact plane
-  // (rotate_in_tangent_plane) and incremented by the tangential spring.
+  // gives zero there), normal force, and the pair's twist over the step.
 #pragma omp simd
   for (int q = 0; q < m; ++q) {
     const double nx = b.dx[q], ny = b.dy[q], nz = b.dz[q];
@@ -73,8 +72,15 @@ CONEDEM_PAIR_LAW_CLONES void pair_law(PairBatch& b, int m, double dt) {
     double fn = b.kn[q] * overlap;
     if constexpr (kNormalDash) fn -= b.cn[q] * vn;
     b.fn[q] = fn;
-    const double twist = 0.5 * lane_dot({wix + wjx, wiy + wjy, wiz + wjz}, {nx, ny, nz}) * dt;
-    const Lane3 g = lane_turned_in_tangent_plane({b.sx[q], b.sy[q], b.sz[q]}, {nx, ny, nz}, twist);
+    b.twist[q] = 0.5 * lane_dot({wix + wjx, wiy + wjy, wiz + wjz}, {nx, ny, nz}) * dt;
+  }
+  // The stored shear force turned with the contact plane (rotate_in_tangent_plane) and
+  // incremented by the tangential spring. A loop of its own: its division and square root are one
+  // long chain per pair, and in a short loop the processor keeps more pairs' chains in flight
+  // (on AVX2, 1.012-1.017 x on settle and dense; docs/benchmarks.md, "Whole-row loads").
+#pragma omp simd
+  for (int q = 0; q < m; ++q) {
+    const Lane3 g = lane_turned_in_tangent_plane({b.sx[q], b.sy[q], b.sz[q]}, {b.dx[q], b.dy[q], b.dz[q]}, b.twist[q]);
     const double ksdt = b.ks[q] * dt;
     b.sx[q] = g.x - ksdt * b.vtx[q];
     b.sy[q] = g.y - ksdt * b.vty[q];

@@ -34,7 +34,7 @@ struct PairBatch {
   // in and out: the stored shear force
   alignas(64) double sx[kSize], sy[kSize], sz[kSize];
   // intermediate
-  alignas(64) double ov[kSize], vtx[kSize], vty[kSize], vtz[kSize], fn[kSize];
+  alignas(64) double ov[kSize], vtx[kSize], vty[kSize], vtz[kSize], fn[kSize], twist[kSize];
   // out: force on j, torques on i (arm_i x f) and j (arm_j x f)
   alignas(64) double fx[kSize], fy[kSize], fz[kSize];
   alignas(64) double tix[kSize], tiy[kSize], tiz[kSize], tjx[kSize], tjy[kSize], tjz[kSize];
