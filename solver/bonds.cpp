@@ -135,14 +135,22 @@ namespace {
 // alone; lanes whose pair does not touch carry no contact and leave it no shear force.
 template <bool kContact, bool kNormalDash, bool kShearDash>
 CONEDEM_BOND_LAW_CLONES void bond_law(BondBatch& b, int m, double dt, double beta) {
+  // The unit normal in a loop of its own, as in pair_law: its square root and divisions are one
+  // chain per bond, and a short loop keeps more bonds' chains in flight (on AVX2, penetrate
+  // 1.013 x; docs/benchmarks.md, "Whole-row loads").
 #pragma omp simd
   for (int q = 0; q < m; ++q) {
     const double dx = b.dx[q], dy = b.dy[q], dz = b.dz[q];
     const double dist = std::sqrt((dx * dx + dy * dy) + dz * dz);
-    const double nx = dx / dist, ny = dy / dist, nz = dz / dist;
-    b.dx[q] = nx;
-    b.dy[q] = ny;
-    b.dz[q] = nz;
+    b.dx[q] = dx / dist;
+    b.dy[q] = dy / dist;
+    b.dz[q] = dz / dist;
+    b.dist[q] = dist;
+  }
+#pragma omp simd
+  for (int q = 0; q < m; ++q) {
+    const double dist = b.dist[q];
+    const double nx = b.dx[q], ny = b.dy[q], nz = b.dz[q];
     const double gap = (dist - b.ri[q]) - b.rj[q];
     const double si = b.ri[q] + 0.5 * gap, sj = b.rj[q] + 0.5 * gap;
     const double aix = nx * si, aiy = ny * si, aiz = nz * si;
