@@ -603,18 +603,18 @@ void World::sweep_partition(int t) {
       // The pair's particles and radii from its index: the touch test writes only what it
       // computed (the centre offset) and the index, so its compaction stores three values fewer
       // per candidate, while these loads run for the touching pairs only.
-      int32_t top_j = 0, top_k = 0;  // the largest indices, for the gathers' row loads (i < j)
+      int32_t top_p = 0, top_k = 0;  // the largest indices, for the gathers' row loads
       for (int q = 0; q < nq; ++q) {
         const int32_t k = bk[q], i = ci[k], j = cj[k];
         bi[q] = i;
         bj[q] = j;
         pb.ri[q] = radius[i];
         pb.rj[q] = radius[j];
-        top_j = std::max(top_j, j);
+        top_p = std::max(top_p, std::max(i, j));
         top_k = std::max(top_k, k);
       }
       // Transposing gathers (solver/gather.hpp): the batch is bound by its memory operations.
-      const RowLoads particle_rows = row_loads(top_j, n_particles), pair_rows = row_loads(top_k, n_pairs);
+      const RowLoads particle_rows = row_loads(top_p, n_particles), pair_rows = row_loads(top_k, n_pairs);
       gather_rows3(vel->data(), bi, nq, pb.vix, pb.viy, pb.viz, particle_rows);
       gather_rows3(vel->data(), bj, nq, pb.vjx, pb.vjy, pb.vjz, particle_rows);
       gather_rows3(angvel->data(), bi, nq, pb.wix, pb.wiy, pb.wiz, particle_rows);
@@ -878,9 +878,9 @@ void World::integrate_range(int t, int32_t i0, int32_t i1, bool add_spill) {
   scratch_[t].max_disp2 = max_d2;
 }
 
-// integrate_range with each Vec3 as one AVX2 register (16 + 8-byte loads and stores, see
-// solver/rows_avx2.hpp): the same operations in the same order, component by component, so the
-// results are bit for bit the scalar loop's.
+// integrate_range with each Vec3 as one AVX2 register (16 + 8-byte stores, and loads of the same
+// widths or, kWide, of 32 bytes; see solver/rows_avx2.hpp): the same operations in the same order,
+// component by component, so the results are bit for bit the scalar loop's.
 template <bool kWide>
 __attribute__((target("avx2"))) void World::integrate_range_avx2(int t, int32_t i0, int32_t i1, bool add_spill) {
   const double dt = dt_s;
