@@ -320,7 +320,7 @@ inline void gather_bonds(BondBatch& b, int m, const BondList& bl, const Particle
 
 // The law's outcome for lane q back into bond k: broken for good, or its new forces and moments.
 // True when the bond holds (its loads on the particles are then in b.out). Forced inline: GCC
-// kept it a call per lane, and its stores then wait on the call (penetrate 1.01 x inlined).
+// had kept it a call per bond lane (penetrate 1.01 x inlined, docs/benchmarks.md).
 __attribute__((always_inline)) inline bool commit_bond(const BondBatch& b, int q, BondList& bl, size_t k) {
   if (b.failed[q] != 0.0) {
     bl.state[k] = b.failed[q] == 1.0 ? kBondBrokenTension : kBondBrokenShear;
