@@ -72,7 +72,7 @@ bool World::bond_one(size_t k, Vec3& f_j, Vec3& t_i, Vec3& t_j) {
   const int32_t i = b.i[k], j = b.j[k];
   const Vec3 d = p.pos[j] - p.pos[i];
   const double dist = d.norm();
-  const Vec3 n = d / dist;
+  const Vec3 n = d * (1.0 / dist);  // one division, as the batched law
   const double gap = dist - p.radius[i] - p.radius[j];  // negative when overlapping
   // The bond acts at the middle of the gap (or overlap) between the two surfaces.
   const Vec3 arm_i = n * (p.radius[i] + 0.5 * gap);
@@ -142,9 +142,10 @@ CONEDEM_BOND_LAW_CLONES void bond_law(BondBatch& b, int m, double dt, double bet
   for (int q = 0; q < m; ++q) {
     const double dx = b.dx[q], dy = b.dy[q], dz = b.dz[q];
     const double dist = std::sqrt((dx * dx + dy * dy) + dz * dz);
-    b.dx[q] = dx / dist;
-    b.dy[q] = dy / dist;
-    b.dz[q] = dz / dist;
+    const double inv_dist = 1.0 / dist;  // one division for the three components, as pair_law (1.01 x)
+    b.dx[q] = dx * inv_dist;
+    b.dy[q] = dy * inv_dist;
+    b.dz[q] = dz * inv_dist;
     b.dist[q] = dist;
   }
 #pragma omp simd

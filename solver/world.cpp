@@ -40,14 +40,17 @@ inline uint64_t pair_key(int32_t i, int32_t j) {
 // the results are bit for bit those of one pair at a time.
 template <bool kNormalDash, bool kShearDash>
 CONEDEM_PAIR_LAW_CLONES void pair_law(PairBatch& b, int m, double dt) {
-  // Geometry: unit normal (into dx, dy, dz) and overlap.
+  // Geometry: unit normal (into dx, dy, dz) and overlap. One reciprocal and three products, not
+  // three divisions: the law waits on its divider (on AVX2 dense and settle 1.02 x, the profiles
+  // within their seed-to-seed spread; docs/benchmarks.md, "One division for the unit normal").
 #pragma omp simd
   for (int q = 0; q < m; ++q) {
     const double dx = b.dx[q], dy = b.dy[q], dz = b.dz[q];
     const double dist = std::sqrt((dx * dx + dy * dy) + dz * dz);
-    b.dx[q] = dx / dist;
-    b.dy[q] = dy / dist;
-    b.dz[q] = dz / dist;
+    const double inv_dist = 1.0 / dist;
+    b.dx[q] = dx * inv_dist;
+    b.dy[q] = dy * inv_dist;
+    b.dz[q] = dz * inv_dist;
     b.ov[q] = (b.ri[q] + b.rj[q]) - dist;
   }
   // Relative velocity at the contact point (the middle of the overlap: a rigid motion of the pair

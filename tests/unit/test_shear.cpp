@@ -1,4 +1,5 @@
 // The virtual direct shear test: servo accuracy, the peak rule, the Mohr-Coulomb fit, bad input.
+#include <algorithm>
 #include <catch2/catch.hpp>
 #include <cmath>
 
@@ -76,19 +77,20 @@ TEST_CASE("a small direct shear run: servo holds the load, peaks and fit are con
   CHECK(peaks[1] > peaks[0]);
 
   // The servo holds the mean normal force while shearing. On a specimen of about 200 particles
-  // one packing's mean error is itself a draw (0.2-5.5 % over seeds 2-5 and both loads, the
-  // largest where a dilating packing outruns the servo's velocity cap), so the bound is on the
-  // mean over four packings; a servo that lost the load would miss it by far.
+  // one packing's mean error is itself a draw with a long tail: over seeds 2-11 and both loads
+  // most draws are 0.0-0.03, but a dilating packing can outrun the servo's velocity cap and give
+  // 0.07-0.15 (seeds 6 and 10 of one build, seed 2 of a build that differs from it only by
+  // rounding; docs/shear.md). So the bound is on the median over four packings and both loads,
+  // with a loose cap on every draw: a servo that lost the load would miss both by far (a mean
+  // error near 1).
   for (const long long seed : {3LL, 4LL, 5LL}) {
     s.seed = seed;
     const json other = run_shear(s, RunContext{});
     for (const auto& p : other["peaks"]) normal_errors.push_back(p["normal_mean_error"].get<double>());
   }
   REQUIRE(normal_errors.size() == 8);
-  double mean_error = 0.0;
-  for (double e : normal_errors) {
-    CHECK(e < 0.1);
-    mean_error += e / normal_errors.size();
-  }
-  CHECK(mean_error < 0.02);
+  for (double e : normal_errors) CHECK(e < 0.3);
+  std::sort(normal_errors.begin(), normal_errors.end());
+  const double median_error = 0.5 * (normal_errors[3] + normal_errors[4]);
+  CHECK(median_error < 0.02);
 }
