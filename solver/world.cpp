@@ -599,22 +599,31 @@ void World::sweep_partition(int t) {
     }
     // The contact law on the touching pairs, in batches: gather, law, scatter in list order, so
     // every particle receives its forces in the same order as one pair at a time.
-    auto contact_batch = [&](const int nq) {
+    // The largest particle and pair indices of the batch, for the gathers' row loads, where the
+    // touch test's branch form has found them.
+    int32_t tested_top_p = 0, tested_top_k = 0;
+    auto contact_batch = [&](const int nq, const bool indices_written) {
       const int32_t* const bk = pb.pair;
       int32_t* const bi = pb.first;
       int32_t* const bj = pb.second;
-      // The pair's particles and radii from its index: the touch test writes only what it
-      // computed (the centre offset) and the index, so its compaction stores three values fewer
-      // per candidate, while these loads run for the touching pairs only.
-      int32_t top_p = 0, top_k = 0;  // the largest indices, for the gathers' row loads
-      for (int q = 0; q < nq; ++q) {
-        const int32_t k = bk[q], i = ci[k], j = cj[k];
-        bi[q] = i;
-        bj[q] = j;
-        pb.ri[q] = radius[i];
-        pb.rj[q] = radius[j];
-        top_p = std::max(top_p, std::max(i, j));
-        top_k = std::max(top_k, k);
+      int32_t top_p = 0, top_k = 0;
+      if (indices_written) {
+        top_p = tested_top_p;
+        top_k = tested_top_k;
+        tested_top_p = tested_top_k = 0;
+      } else {
+        // The pair's particles and radii from its index: the touch test's compaction writes
+        // only what it computed (the centre offset) and the index, so it stores the particles
+        // and radii for no candidate, while these loads run for the touching pairs only.
+        for (int q = 0; q < nq; ++q) {
+          const int32_t k = bk[q], i = ci[k], j = cj[k];
+          bi[q] = i;
+          bj[q] = j;
+          pb.ri[q] = radius[i];
+          pb.rj[q] = radius[j];
+          top_p = std::max(top_p, std::max(i, j));
+          top_k = std::max(top_k, k);
+        }
       }
       // Transposing gathers (solver/gather.hpp): the batch is bound by its memory operations.
       const RowLoads particle_rows = row_loads(top_p, n_particles), pair_rows = row_loads(top_k, n_pairs);
@@ -721,6 +730,16 @@ void World::sweep_partition(int t) {
               continue;
             }
             if (!flag[k]) flag[k] = 1;
+            // The branch writes touching pairs only, so it also writes what it has in registers
+            // (the particles and radii) and saves the batch their reloads from the pair list
+            // (dense and settle's branch steps 1.036 x; docs/benchmarks.md, "The branch's
+            // indices"). The compaction would write them for every candidate (settle 0.87 x).
+            pb.first[m] = i;
+            pb.second[m] = j;
+            pb.ri[m] = ri;
+            pb.rj[m] = rj;
+            tested_top_p = std::max(tested_top_p, std::max(i, j));
+            tested_top_k = std::max(tested_top_k, k);
           }
           pb.dx[m] = d.x();
           pb.dy[m] = d.y();
@@ -734,12 +753,12 @@ void World::sweep_partition(int t) {
           }
           m += touching;
           if (m == PairBatch::kSize) {
-            contact_batch(m);
+            contact_batch(m, decltype(branch)::value);
             m = 0;
           }
         }
       }
-      if (m > 0) contact_batch(m);
+      if (m > 0) contact_batch(m, decltype(branch)::value);
     };
     if (routed_) {
       if (touch_branch_) touch_test(std::true_type{}, std::true_type{});
