@@ -77,7 +77,8 @@ bool World::bond_one(size_t k, Vec3& f_j, Vec3& t_i, Vec3& t_j) {
   // The bond acts at the middle of the gap (or overlap) between the two surfaces.
   const Vec3 arm_i = n * (p.radius[i] + 0.5 * gap);
   const Vec3 arm_j = -n * (p.radius[j] + 0.5 * gap);
-  const Vec3 vrel = (p.vel[j] + p.angvel[j].cross(arm_j)) - (p.vel[i] + p.angvel[i].cross(arm_i));
+  // The batched law's order: the centres' difference plus the spins' difference.
+  const Vec3 vrel = (p.vel[j] - p.vel[i]) + (p.angvel[j].cross(arm_j) - p.angvel[i].cross(arm_i));
   const double vn = vrel.dot(n);
   const Vec3 vt = vrel - vn * n;
   const Vec3 wrel = p.angvel[j] - p.angvel[i];
@@ -160,8 +161,8 @@ CONEDEM_BOND_LAW_CLONES void bond_law(BondBatch& b, int m, double dt, double bet
     b.ajx[q] = ajx, b.ajy[q] = ajy, b.ajz[q] = ajz;
     const double wix = b.wix[q], wiy = b.wiy[q], wiz = b.wiz[q];
     const double wjx = b.wjx[q], wjy = b.wjy[q], wjz = b.wjz[q];
-    const Lane3 vr = lane_relative_velocity({b.vix[q], b.viy[q], b.viz[q]}, {wix, wiy, wiz}, {aix, aiy, aiz},
-                                            {b.vjx[q], b.vjy[q], b.vjz[q]}, {wjx, wjy, wjz}, {ajx, ajy, ajz});
+    const Lane3 vr = lane_relative_velocity({b.dvx[q], b.dvy[q], b.dvz[q]}, {wix, wiy, wiz}, {aix, aiy, aiz},
+                                            {wjx, wjy, wjz}, {ajx, ajy, ajz});
     const Lane3 n{nx, ny, nz};
     const double vn = lane_dot(vr, n);
     const Lane3 vt = lane_less_along(vr, n, vn);
@@ -298,8 +299,7 @@ inline void gather_bonds(BondBatch& b, int m, const BondList& bl, const Particle
     b.ri[q] = radius[b.pi[q]];
     b.rj[q] = radius[b.pj[q]];
   }
-  gather_rows3(vel->data(), b.pi, m, b.vix, b.viy, b.viz, particle_rows);
-  gather_rows3(vel->data(), b.pj, m, b.vjx, b.vjy, b.vjz, particle_rows);
+  gather_rows3_diff(vel->data(), b.pi, b.pj, m, b.dvx, b.dvy, b.dvz, particle_rows);
   gather_rows3(angvel->data(), b.pi, m, b.wix, b.wiy, b.wiz, particle_rows);
   gather_rows3(angvel->data(), b.pj, m, b.wjx, b.wjy, b.wjz, particle_rows);
   for (int q = 0; q < m; ++q) {

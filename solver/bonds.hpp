@@ -51,7 +51,7 @@ struct BondList {
 struct BondBatch {
   static constexpr int kSize = 64;
   alignas(64) double dx[kSize], dy[kSize], dz[kSize], ri[kSize], rj[kSize], rb[kSize];
-  alignas(64) double vix[kSize], viy[kSize], viz[kSize], vjx[kSize], vjy[kSize], vjz[kSize];
+  alignas(64) double dvx[kSize], dvy[kSize], dvz[kSize];  // v_j - v_i
   alignas(64) double wix[kSize], wiy[kSize], wiz[kSize], wjx[kSize], wjy[kSize], wjz[kSize];
   alignas(64) double kn[kSize], ks[kSize], sigma_c[kSize], tau_c[kSize], tan_phi[kSize];
   // in and out: the bond's stored forces and moments

@@ -37,11 +37,12 @@ inline Lane3 lane_less_along(const Lane3& v, const Lane3& n, double along) {
   return {v.x - along * n.x, v.y - along * n.y, v.z - along * n.z};
 }
 
-// Velocity of j's surface point relative to i's at the contact: (v_j + w_j x a_j) - (v_i + w_i x a_i).
-inline Lane3 lane_relative_velocity(const Lane3& vi, const Lane3& wi, const Lane3& ai, const Lane3& vj,
-                                    const Lane3& wj, const Lane3& aj) {
+// Velocity of j's surface point relative to i's at the contact: (v_j - v_i) + (w_j x a_j - w_i x a_i),
+// from the centres' relative velocity dv = v_j - v_i (the batches gather it as one difference).
+inline Lane3 lane_relative_velocity(const Lane3& dv, const Lane3& wi, const Lane3& ai, const Lane3& wj,
+                                    const Lane3& aj) {
   const Lane3 ci = lane_cross(wi, ai), cj = lane_cross(wj, aj);
-  return {(vj.x + cj.x) - (vi.x + ci.x), (vj.y + cj.y) - (vi.y + ci.y), (vj.z + cj.z) - (vi.z + ci.z)};
+  return {dv.x + (cj.x - ci.x), dv.y + (cj.y - ci.y), dv.z + (cj.z - ci.z)};
 }
 
 // rotate_in_tangent_plane, branch-free: both sides of its conditions computed, one selected.

@@ -64,8 +64,8 @@ CONEDEM_PAIR_LAW_CLONES void pair_law(PairBatch& b, int m, double dt) {
     const double ajx = -nx * sj, ajy = -ny * sj, ajz = -nz * sj;
     const double wix = b.wix[q], wiy = b.wiy[q], wiz = b.wiz[q];
     const double wjx = b.wjx[q], wjy = b.wjy[q], wjz = b.wjz[q];
-    const Lane3 vr = lane_relative_velocity({b.vix[q], b.viy[q], b.viz[q]}, {wix, wiy, wiz}, {aix, aiy, aiz},
-                                            {b.vjx[q], b.vjy[q], b.vjz[q]}, {wjx, wjy, wjz}, {ajx, ajy, ajz});
+    const Lane3 vr = lane_relative_velocity({b.dvx[q], b.dvy[q], b.dvz[q]}, {wix, wiy, wiz}, {aix, aiy, aiz},
+                                            {wjx, wjy, wjz}, {ajx, ajy, ajz});
     const double vn = lane_dot(vr, {nx, ny, nz});
     const Lane3 vt = lane_less_along(vr, {nx, ny, nz}, vn);
     b.vtx[q] = vt.x;
@@ -627,8 +627,9 @@ void World::sweep_partition(int t) {
       }
       // Transposing gathers (solver/gather.hpp): the batch is bound by its memory operations.
       const RowLoads particle_rows = row_loads(top_p, n_particles), pair_rows = row_loads(top_k, n_pairs);
-      gather_rows3(vel->data(), bi, nq, pb.vix, pb.viy, pb.viz, particle_rows);
-      gather_rows3(vel->data(), bj, nq, pb.vjx, pb.vjy, pb.vjz, particle_rows);
+      // The law needs only the centres' relative velocity: one difference instead of two rows
+      // (dense 1.01 x, settle 1.02 x; docs/benchmarks.md, "One division for the unit normal").
+      gather_rows3_diff(vel->data(), bi, bj, nq, pb.dvx, pb.dvy, pb.dvz, particle_rows);
       gather_rows3(angvel->data(), bi, nq, pb.wix, pb.wiy, pb.wiz, particle_rows);
       gather_rows3(angvel->data(), bj, nq, pb.wjx, pb.wjy, pb.wjz, particle_rows);
       gather_rows3(shear->data(), bk, nq, pb.sx, pb.sy, pb.sz, pair_rows);

@@ -27,7 +27,7 @@ struct PairBatch {
   static constexpr int kSize = 64;
   // in
   alignas(64) double dx[kSize], dy[kSize], dz[kSize], ri[kSize], rj[kSize];
-  alignas(64) double vix[kSize], viy[kSize], viz[kSize], vjx[kSize], vjy[kSize], vjz[kSize];
+  alignas(64) double dvx[kSize], dvy[kSize], dvz[kSize];  // v_j - v_i
   alignas(64) double wix[kSize], wiy[kSize], wiz[kSize], wjx[kSize], wjy[kSize], wjz[kSize];
   alignas(64) double kn[kSize], ks[kSize], mu[kSize], cn[kSize], cs[kSize];  // cn, cs: dashpots
   alignas(64) int32_t pair[kSize], first[kSize], second[kSize];  // the pair's index in the list, its i and j
