@@ -80,7 +80,7 @@ TEST_CASE("a small direct shear run: servo holds the load, peaks and fit are con
   // one packing's mean error is itself a draw with a long tail: over seeds 2-11 and both loads
   // most draws are 0.0-0.03, but a dilating packing can outrun the servo's velocity cap and give
   // 0.07-0.15 (seeds 6 and 10 of one build, seed 2 of a build that differs from it only by
-  // rounding; docs/shear.md). So the bound is on the median over four packings and both loads,
+  // rounding; docs/direct-shear.md). So the bound is on the median over four packings and both loads,
   // with a loose cap on every draw: a servo that lost the load would miss both by far (a mean
   // error near 1).
   for (const long long seed : {3LL, 4LL, 5LL}) {
