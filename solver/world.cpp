@@ -80,7 +80,7 @@ CONEDEM_PAIR_LAW_CLONES void pair_law(PairBatch& b, int m, double dt) {
   // The stored shear force turned with the contact plane (rotate_in_tangent_plane) and
   // incremented by the tangential spring. A loop of its own: its division and square root are one
   // long chain per pair, and in a short loop the processor keeps more pairs' chains in flight
-  // (on AVX2, 1.012-1.017 x on settle and dense; docs/benchmarks.md, "Whole-row loads").
+  // (on AVX2 dense 1.014-1.020 x, settle 1.016-1.021 x; docs/benchmarks.md, "Whole-row loads").
 #pragma omp simd
   for (int q = 0; q < m; ++q) {
     const Lane3 g = lane_turned_in_tangent_plane({b.sx[q], b.sy[q], b.sz[q]}, {b.dx[q], b.dy[q], b.dz[q]}, b.twist[q]);
