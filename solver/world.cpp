@@ -124,38 +124,30 @@ CONEDEM_PAIR_LAW_CLONES void pair_law(PairBatch& b, int m, double dt) {
 // The contact batch's loads onto the particles, no rolling or suction part, with AVX2: the
 // lanes' force and torques transposed into rows four at a time, then per lane two loads and two
 // stores per Vec3 instead of three of each. Every addition is the scalar loop's, per component
-// and in lane order (bit for bit); the fourth element of a row is never stored. kRuns: particle
-// i's force and torque in registers over its run of pairs (as the scalar loop), else read and
-// written per pair (the same additions in the same order: no other pair of the batch touches i
-// between two of its own, since every j > i).
+// and in lane order (bit for bit); the fourth element of a row is never stored. Particle i's
+// force and torque stay in registers over its run of pairs, as in the scalar loop. (Reading and
+// writing i's per pair instead, branch-free, was the better match for the scalar compaction;
+// after the vector compaction the runs are faster with both touch tests: settle 1.006-1.016 x,
+// dense 1.047-1.057 x, penetrate 1.018 x. docs/benchmarks.md, "The touch test four at a time".)
 struct ScatterRun {
   int32_t i;
   __m256d f, t;  // particle i's force and torque, kept over its run of pairs
 };
 
-template <bool kRuns>
 CONEDEM_AVX2 void scatter_lane(const PairBatch& pb, int q, __m256d f, __m256d t_i, __m256d t_j, Vec3* force,
                                Vec3* torque, Vec3* shear, const ForceSink& sink, ScatterRun& run) {
   const int32_t i = pb.first[q], j = pb.second[q];
   double* const sh = shear[pb.pair[q]].data();
   sh[0] = pb.sx[q], sh[1] = pb.sy[q], sh[2] = pb.sz[q];
-  if constexpr (kRuns) {
-    if (i != run.i) {
-      store3(force[run.i].data(), run.f);
-      store3(torque[run.i].data(), run.t);
-      run.i = i;
-      run.f = load3(force[i].data());
-      run.t = load3(torque[i].data());
-    }
-    run.f = _mm256_sub_pd(run.f, f);
-    run.t = _mm256_sub_pd(run.t, t_i);
-  } else {
-    double* const fi = force[i].data();
-    double* const ti = torque[i].data();
-    const __m256d fi0 = load3(fi), ti0 = load3(ti);
-    store3(fi, _mm256_sub_pd(fi0, f));
-    store3(ti, _mm256_sub_pd(ti0, t_i));
+  if (i != run.i) {
+    store3(force[run.i].data(), run.f);
+    store3(torque[run.i].data(), run.t);
+    run.i = i;
+    run.f = load3(force[i].data());
+    run.t = load3(torque[i].data());
   }
+  run.f = _mm256_sub_pd(run.f, f);
+  run.t = _mm256_sub_pd(run.t, t_i);
   // (loads before stores: force and torque alias below 4 KiB, see ForceSink::add)
   double *fj, *tj;
   sink.slots(j, fj, tj);
@@ -164,27 +156,204 @@ CONEDEM_AVX2 void scatter_lane(const PairBatch& pb, int q, __m256d f, __m256d t_
   store3(tj, _mm256_add_pd(t0, t_j));
 }
 
-template <bool kRuns>
 __attribute__((target("avx2"))) void scatter_pairs_avx2(const PairBatch& pb, int nq, Vec3* force, Vec3* torque,
                                                         Vec3* shear, const ForceSink& sink) {
-  ScatterRun run{pb.first[0], _mm256_setzero_pd(), _mm256_setzero_pd()};
-  if constexpr (kRuns) run.f = load3(force[run.i].data()), run.t = load3(torque[run.i].data());
+  ScatterRun run{pb.first[0], load3(force[pb.first[0]].data()), load3(torque[pb.first[0]].data())};
   int q = 0;
   for (; q + 4 <= nq; q += 4) {
     __m256d f[4], a[4], b[4];
     rows4(pb.fx + q, pb.fy + q, pb.fz + q, f);
     rows4(pb.tix + q, pb.tiy + q, pb.tiz + q, a);
     rows4(pb.tjx + q, pb.tjy + q, pb.tjz + q, b);
-    for (int c = 0; c < 4; ++c) scatter_lane<kRuns>(pb, q + c, f[c], a[c], b[c], force, torque, shear, sink, run);
+    for (int c = 0; c < 4; ++c) scatter_lane(pb, q + c, f[c], a[c], b[c], force, torque, shear, sink, run);
   }
   for (; q < nq; ++q)
-    scatter_lane<kRuns>(pb, q, _mm256_set_pd(0.0, pb.fz[q], pb.fy[q], pb.fx[q]),
+    scatter_lane(pb, q, _mm256_set_pd(0.0, pb.fz[q], pb.fy[q], pb.fx[q]),
                  _mm256_set_pd(0.0, pb.tiz[q], pb.tiy[q], pb.tix[q]), _mm256_set_pd(0.0, pb.tjz[q], pb.tjy[q], pb.tjx[q]),
                  force, torque, shear, sink, run);
-  if constexpr (kRuns) {
-    store3(force[run.i].data(), run.f);
-    store3(torque[run.i].data(), run.t);
+  store3(force[run.i].data(), run.f);
+  store3(torque[run.i].data(), run.t);
+}
+
+// The touch test's compaction, four candidates at a time (AVX2). Per lane the arithmetic of the
+// scalar test (the squared distance summed x, y, then z; no contraction), so every form finds the
+// same pairs touching. The touching lanes of a group are packed to the front by one permutation
+// per array and stored whole, four lanes at a time, into the batch and its slack (the pairs past
+// a full batch open the next one, in list order: the law is per pair and the scatter keeps list
+// order, so batch boundaries change no result). Like the branch form it writes the pairs'
+// particles and radii, so the batch does not reload them.
+struct CompressTables {
+  alignas(32) int32_t doubles[16][8];  // per mask of touching lanes: _mm256_permutevar8x32_ps indices
+  alignas(16) int32_t words[16][4];    // the same for four 32-bit lanes (_mm_permutevar_ps)
+  int8_t count[16];                    // touching lanes
+};
+constexpr CompressTables make_compress_tables() {
+  CompressTables t{};
+  for (int mask = 0; mask < 16; ++mask) {
+    int s = 0;
+    for (int lane = 0; lane < 4; ++lane)
+      if ((mask >> lane) & 1) {
+        t.doubles[mask][2 * s] = 2 * lane;
+        t.doubles[mask][2 * s + 1] = 2 * lane + 1;
+        t.words[mask][s] = lane;
+        ++s;
+      }
+    t.count[mask] = static_cast<int8_t>(s);
+    for (int rest = s; rest < 4; ++rest) {  // lanes past the touching ones: stored, then overwritten
+      t.doubles[mask][2 * rest] = 2 * rest;
+      t.doubles[mask][2 * rest + 1] = 2 * rest + 1;
+      t.words[mask][rest] = rest;
+    }
   }
+  return t;
+}
+constexpr CompressTables kCompress = make_compress_tables();
+
+// The candidates of particles i0 .. i1 - 1: pairs first[i] .. first[i + 1] - 1 of the list (n_list
+// pairs), or kRouted, positions in the list of pairs without a bond, whose pair indices are
+// free_k[e]. Returns the batch's pending pairs; top_p and top_k receive the batch's largest
+// particle and pair indices (over all its candidates: bounds for the gathers' row loads) before
+// each flush and at the end. kWide: whole-row loads of the positions (no candidate's particle is
+// the array's last).
+// Unrouted, the loop runs per particle i, whose position and radius stay in registers (settle
+// 1.014-1.028 x, dense 1.008-1.017 x over one loop over all candidates); routed, over all the
+// candidates at once (penetrate 1.009-1.012 x over per particle: few pairs per particle have no
+// bond, so per particle most lanes would be empty).
+template <bool kWide, bool kRouted, class Flush>
+__attribute__((target("avx2"))) int touch_compact_avx2(const int32_t i0, const int32_t i1, const int32_t* first,
+                                                       const int32_t n_list, const int32_t* free_k,
+                                                       const int32_t* ci, const int32_t* cj, const double* pos,
+                                                       const double* radius, uint8_t* flag, Vec3* shear,
+                                                       PairBatch& pb, int32_t& top_p, int32_t& top_k,
+                                                       Flush&& flush) {
+  const __m128i lane_offsets = _mm_setr_epi32(0, 1, 2, 3);
+  __m128i top_j = _mm_setzero_si128(), top_kv = _mm_setzero_si128();
+  auto largest = [](__m128i v) CONEDEM_AVX2_LAMBDA {
+    v = _mm_max_epi32(v, _mm_shuffle_epi32(v, 0x4e));
+    v = _mm_max_epi32(v, _mm_shuffle_epi32(v, 0xb1));
+    return _mm_cvtsi128_si32(v);
+  };
+  auto radii = [&](const int32_t* idx) CONEDEM_AVX2_LAMBDA {
+    // Scalar loads: the processor's gather instruction is slower here (Zen 2: 0.96 x).
+    return _mm256_set_pd(radius[idx[3]], radius[idx[2]], radius[idx[1]], radius[idx[0]]);
+  };
+  int m = 0;
+  // One group of candidates: lanes 0 .. lanes - 1 (the others repeat a candidate of the group and
+  // count as not touching); kk: their pair indices where gathered, else the pairs e .. e + 3.
+  auto group = [&](const int32_t e, const int lanes, const bool gathered, const int32_t* kk, const int32_t* pj,
+                   const __m128i kv, const __m128i iv, const __m256d xi, const __m256d yi, const __m256d zi,
+                   const __m256d ri) CONEDEM_AVX2_LAMBDA {
+    __m256d xj, yj, zj;
+    columns4<kWide>(pos, pj, xj, yj, zj);
+    const __m256d rj = radii(pj);
+    const __m256d rsum = _mm256_add_pd(ri, rj);
+    const __m256d dx = _mm256_sub_pd(xj, xi), dy = _mm256_sub_pd(yj, yi), dz = _mm256_sub_pd(zj, zi);
+    const __m256d d2 =
+        _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy)), _mm256_mul_pd(dz, dz));
+    const int lane_mask = (1 << lanes) - 1;
+    const int touching = _mm256_movemask_pd(_mm256_cmp_pd(d2, _mm256_mul_pd(rsum, rsum), _CMP_LT_OQ)) & lane_mask;
+    // Which pairs touched before: four flag bytes at once where they are consecutive.
+    int flagged = 0;
+    if (!gathered) {
+      uint32_t bytes;
+      std::memcpy(&bytes, flag + e, sizeof bytes);
+      const __m128i zero_bytes = _mm_cmpeq_epi8(_mm_cvtsi32_si128(static_cast<int>(bytes)), _mm_setzero_si128());
+      flagged = ~_mm_movemask_epi8(zero_bytes) & lane_mask;
+    } else {
+      for (int l = 0; l < lanes; ++l) flagged |= (flag[kk[l]] != 0) << l;
+    }
+    // Pairs that came into touch or separated (rare): a separated pair loses its history.
+    for (int changed = flagged ^ touching; changed != 0; changed &= changed - 1) {
+      const int l = __builtin_ctz(changed);
+      const int32_t k = gathered ? kk[l] : e + l;
+      if ((touching >> l) & 1) {
+        flag[k] = 1;
+      } else {
+        flag[k] = 0;
+        shear[k].setZero();
+      }
+    }
+    const __m256i perm = _mm256_load_si256(reinterpret_cast<const __m256i*>(kCompress.doubles[touching]));
+    const __m128i wperm = _mm_load_si128(reinterpret_cast<const __m128i*>(kCompress.words[touching]));
+    auto packed = [&](__m256d v) CONEDEM_AVX2_LAMBDA {
+      return _mm256_castps_pd(_mm256_permutevar8x32_ps(_mm256_castpd_ps(v), perm));
+    };
+    auto packed4 = [&](__m128i v) CONEDEM_AVX2_LAMBDA {
+      return _mm_castps_si128(_mm_permutevar_ps(_mm_castsi128_ps(v), wperm));
+    };
+    const __m128i jv = _mm_loadu_si128(reinterpret_cast<const __m128i*>(pj));
+    _mm256_storeu_pd(pb.dx + m, packed(dx));
+    _mm256_storeu_pd(pb.dy + m, packed(dy));
+    _mm256_storeu_pd(pb.dz + m, packed(dz));
+    _mm256_storeu_pd(pb.ri + m, packed(ri));
+    _mm256_storeu_pd(pb.rj + m, packed(rj));
+    _mm_storeu_si128(reinterpret_cast<__m128i*>(pb.pair + m), packed4(kv));
+    _mm_storeu_si128(reinterpret_cast<__m128i*>(pb.first + m), packed4(iv));
+    _mm_storeu_si128(reinterpret_cast<__m128i*>(pb.second + m), packed4(jv));
+    top_j = _mm_max_epi32(top_j, jv);  // every j > i
+    top_kv = _mm_max_epi32(top_kv, kv);
+    m += kCompress.count[touching];
+    if (m >= PairBatch::kSize) {
+      // Full batches of 64, as the other forms (61-64 pairs per batch instead: settle 0.98-0.99 x,
+      // dense 0.98 x); the group's pairs past the batch move to the front of the next one, and
+      // their particles stay in its bounds.
+      top_p = largest(top_j);
+      top_k = largest(top_kv);
+      flush(PairBatch::kSize);
+      m -= PairBatch::kSize;
+      for (int q = 0; q < m; ++q) {
+        const int from = PairBatch::kSize + q;
+        pb.dx[q] = pb.dx[from], pb.dy[q] = pb.dy[from], pb.dz[q] = pb.dz[from];
+        pb.ri[q] = pb.ri[from], pb.rj[q] = pb.rj[from];
+        pb.pair[q] = pb.pair[from], pb.first[q] = pb.first[from], pb.second[q] = pb.second[from];
+      }
+      if (m == 0) top_j = top_kv = _mm_setzero_si128();
+    }
+  };
+  alignas(16) int32_t kk[4], ii[4], jj[4];
+  if constexpr (kRouted) {
+    for (int32_t e = first[i0], e_end = first[i1]; e < e_end; e += 4) {
+      const int lanes = std::min(4, e_end - e);
+      for (int l = 0; l < 4; ++l) {
+        const int32_t k = free_k[e + (l < lanes ? l : 0)];
+        kk[l] = k;
+        ii[l] = ci[k];
+        jj[l] = cj[k];
+      }
+      __m256d xi, yi, zi;
+      columns4<kWide>(pos, ii, xi, yi, zi);
+      group(e, lanes, true, kk, jj, _mm_load_si128(reinterpret_cast<const __m128i*>(kk)),
+            _mm_load_si128(reinterpret_cast<const __m128i*>(ii)), xi, yi, zi, radii(ii));
+    }
+  } else {
+    for (int32_t i = i0; i < i1; ++i) {
+      const int32_t e1 = first[i + 1];
+      int32_t e = first[i];
+      if (e == e1) continue;
+      const double* const xyz = pos + 3 * static_cast<size_t>(i);
+      const __m256d xi = _mm256_broadcast_sd(xyz), yi = _mm256_broadcast_sd(xyz + 1);
+      const __m256d zi = _mm256_broadcast_sd(xyz + 2), ri = _mm256_broadcast_sd(radius + i);
+      const __m128i iv = _mm_set1_epi32(i);
+      for (; e < e1; e += 4) {
+        const int lanes = std::min(4, e1 - e);
+        // A short group reads the next particle's candidates as its missing lanes, inside the
+        // block (so within kWide's bound) but for the block's last particle, and inside the list
+        // but at its end: there the missing lanes repeat the group's first pair.
+        if (e + 4 > n_list || (lanes < 4 && i + 1 == i1)) {
+          for (int l = 0; l < 4; ++l) {
+            kk[l] = e + (l < lanes ? l : 0);
+            jj[l] = cj[kk[l]];
+          }
+          group(e, lanes, true, kk, jj, _mm_load_si128(reinterpret_cast<const __m128i*>(kk)), iv, xi, yi, zi, ri);
+        } else {
+          group(e, lanes, false, nullptr, cj + e, _mm_add_epi32(_mm_set1_epi32(e), lane_offsets), iv, xi, yi, zi, ri);
+        }
+      }
+    }
+  }
+  top_p = largest(top_j);
+  top_k = largest(top_kv);
+  return m;
 }
 
 // The row forms of the sweep and the integration (solver/rows_avx2.hpp), where the processor has AVX2.
@@ -612,9 +781,10 @@ void World::sweep_partition(int t) {
         top_k = tested_top_k;
         tested_top_p = tested_top_k = 0;
       } else {
-        // The pair's particles and radii from its index: the touch test's compaction writes
-        // only what it computed (the centre offset) and the index, so it stores the particles
-        // and radii for no candidate, while these loads run for the touching pairs only.
+        // The pair's particles and radii from its index: the scalar compaction writes only what
+        // it computed (the centre offset) and the index, so it stores the particles and radii
+        // for no candidate, while these loads run for the touching pairs only. (The vector
+        // compaction stores them four lanes at a time, as cheaply as the offsets.)
         for (int q = 0; q < nq; ++q) {
           const int32_t k = bk[q], i = ci[k], j = cj[k];
           bi[q] = i;
@@ -637,12 +807,7 @@ void World::sweep_partition(int t) {
       pair_law<kNormalDash, kShearDash>(pb, nq, dt);
       if constexpr (!kExtras) {
         if (kAvx2) {
-          // With the touch test's branch (a packing whose pattern the predictor learns) particle
-          // i's loads stay in registers over its run of pairs, at a branch per pair; with the
-          // branch-free compaction each pair reads and writes i's in memory, branch-free too.
-          // The timed choice (choose_touch_test) times the two together.
-          if (touch_branch_) scatter_pairs_avx2<true>(pb, nq, force, torque, shear, sink);
-          else scatter_pairs_avx2<false>(pb, nq, force, torque, shear, sink);
+          scatter_pairs_avx2(pb, nq, force, torque, shear, sink);
           return;
         }
       }
@@ -705,12 +870,29 @@ void World::sweep_partition(int t) {
     // Which candidate pairs touch, straight into the batch, whose centre offsets the test has
     // just computed; a separated pair loses its history. Two forms with the same outcome
     // (WorldParams::touch_test): a branch-free compaction that writes every candidate and keeps
-    // the touching ones, or a branch that writes only those.
+    // the touching ones (with AVX2 four candidates at a time, touch_compact_avx2), or a branch
+    // that writes only those.
     // With fused bonded contacts the test runs over the pairs without a bond (free_k_).
     auto touch_test = [&](auto branch, auto free_only) {
       int m = 0;
       const int32_t* const first = decltype(free_only)::value ? free_first_.data() : c_first_.data();
       const int32_t* const free_k = free_k_.data();
+      if constexpr (!decltype(branch)::value) {
+        if (kAvx2 && vector_compaction) {
+          // Four candidates at a time (touch_compact_avx2). lim bounds every candidate's particles.
+          constexpr bool kRouted = decltype(free_only)::value;
+          const bool wide = static_cast<size_t>(lim) + 1 < n_particles;
+          const double* const rows = pos->data();
+          auto flush = [&](int nq) { contact_batch(nq, true); };
+          const int32_t n_list = static_cast<int32_t>(n_pairs);
+          m = wide ? touch_compact_avx2<true, kRouted>(i0, i1, first, n_list, free_k, ci, cj, rows, radius, flag,
+                                                       shear, pb, tested_top_p, tested_top_k, flush)
+                   : touch_compact_avx2<false, kRouted>(i0, i1, first, n_list, free_k, ci, cj, rows, radius, flag,
+                                                        shear, pb, tested_top_p, tested_top_k, flush);
+          if (m > 0) contact_batch(m, true);
+          return;
+        }
+      }
       for (int32_t i = i0; i < i1; ++i) {
         const Vec3 xi = pos[i];
         const double ri = radius[i];

@@ -25,12 +25,16 @@ namespace conedem {
 // internal to World's force sweep).
 struct PairBatch {
   static constexpr int kSize = 64;
+  // Room past the batch for the touch test's last group of four (touch_compact_avx2 in
+  // solver/world.cpp), carried over to the next batch.
+  static constexpr int kSlack = 4;
   // in
-  alignas(64) double dx[kSize], dy[kSize], dz[kSize], ri[kSize], rj[kSize];
+  alignas(64) double dx[kSize + kSlack], dy[kSize + kSlack], dz[kSize + kSlack], ri[kSize + kSlack],
+      rj[kSize + kSlack];
   alignas(64) double dvx[kSize], dvy[kSize], dvz[kSize];  // v_j - v_i
   alignas(64) double wix[kSize], wiy[kSize], wiz[kSize], wjx[kSize], wjy[kSize], wjz[kSize];
   alignas(64) double kn[kSize], ks[kSize], mu[kSize], cn[kSize], cs[kSize];  // cn, cs: dashpots
-  alignas(64) int32_t pair[kSize], first[kSize], second[kSize];  // the pair's index in the list, its i and j
+  alignas(64) int32_t pair[kSize + kSlack], first[kSize + kSlack], second[kSize + kSlack];  // the pair's index in the list, its i and j
   // in and out: the stored shear force
   alignas(64) double sx[kSize], sy[kSize], sz[kSize];
   // intermediate
@@ -98,8 +102,9 @@ struct WorldParams {
   int threads = 1;  // partitions of the force/integration sweep (results depend on it, bit for bit)
   // How the sweep finds the touching candidate pairs. Both forms fill the contact batches with
   // the same pairs in the same order, so results never depend on the choice (tested); only speed
-  // does: the branch-free compaction never mispredicts (random packings), the branch skips the
-  // stores of separated pairs and wins where the touching pattern repeats (ordered lattices).
+  // does: the branch-free compaction never mispredicts and, with AVX2, tests four candidates at
+  // a time (random packings, sparse contacts); the branch skips the stores of separated pairs and
+  // wins where the touching pattern repeats and most candidates touch (ordered dense lattices).
   // Auto times both now and then and keeps the faster.
   TouchTest touch_test = TouchTest::kAuto;
 };
@@ -181,6 +186,11 @@ class World {
   // candidate pair takes the touch test (the form before; used to compare the two). Not saved in
   // checkpoints. Pairs with rolling resistance or suction always take the touch test.
   bool fuse_bonded_contacts = true;
+  // The touch test's compaction four candidates at a time, where the processor has AVX2 (the
+  // same pairs in the same order as the scalar compaction, bit for bit). Off: the scalar
+  // compaction, which processors without AVX2 run (used to compare the two). Not saved in
+  // checkpoints.
+  bool vector_compaction = true;
   double total_mass() const;
   // Install parallel bonds between all pairs whose surface gap is below `gap_m`. `layer_of`
   // maps the bond's midpoint to its layer index in bonds.props. Returns the number installed.

@@ -3,6 +3,7 @@
 #include <cmath>
 #include <cstring>
 #include <random>
+#include <set>
 #include <sstream>
 
 #include "solver/sample.hpp"
@@ -51,7 +52,9 @@ const double kArea = kPi * kR * kR, kInertia = kPi * std::pow(kR, 4) / 4, kPolar
 
 // A 11 x 11 x 10 lattice of touching 2 mm spheres (1210, enough for two partitions to run in
 // parallel) with a bond between every nearest-neighbour pair, stirred by random velocities.
-World stirred_bonded_lattice(const BondLayerProps& bp, uint64_t seed, size_t* n_bonds = nullptr) {
+// gap_xy_m: a gap between neighbours in x and y, which then get no bond (only the columns do).
+World stirred_bonded_lattice(const BondLayerProps& bp, uint64_t seed, size_t* n_bonds = nullptr,
+                             double gap_xy_m = 0.0) {
   Scenario s;
   s.threads = 2;
   s.container.side_m = 0.05;
@@ -60,9 +63,11 @@ World stirred_bonded_lattice(const BondLayerProps& bp, uint64_t seed, size_t* n_
   for (int k = 0; k < 10; ++k)
     for (int iy = 0; iy < 11; ++iy)
       for (int ix = 0; ix < 11; ++ix)
-        w.add_particle(Vec3(-0.02 + 0.004 * ix, -0.02 + 0.004 * iy, 0.002 + 0.004 * k), 0.002, 2650, 0);
+        w.add_particle(Vec3(-0.02 + (0.004 + gap_xy_m) * ix, -0.02 + (0.004 + gap_xy_m) * iy, 0.002 + 0.004 * k),
+                       0.002, 2650, 0);
   w.bonds.props.push_back(bp);
-  const size_t nb = w.install_bonds(1e-4, 1.0, [](const Vec3&) { return uint8_t{0}; });
+  const double bond_gap_m = gap_xy_m > 0.0 ? 0.5 * gap_xy_m : 1e-4;
+  const size_t nb = w.install_bonds(bond_gap_m, 1.0, [](const Vec3&) { return uint8_t{0}; });
   if (n_bonds) *n_bonds = nb;
   std::mt19937_64 gen(seed);
   std::uniform_real_distribution<double> u(-0.05, 0.05);
@@ -361,6 +366,50 @@ TEST_CASE("a loaded bonded sample on two threads repeats and restarts bit for bi
   resumed.run(1500);
   CHECK(resumed.state_hash() == a.state_hash());
   CHECK(resumed.bonds.counts().intact == c.intact);
+}
+
+TEST_CASE("on a bonded sample the touch test's forms find the same free pairs, bit for bit",
+          "[bonds][determinism][fused]") {
+  // With fused bonded contacts the touch test runs over the pairs without a bond (their own
+  // list). Its forms (the compaction four candidates at a time, the scalar compaction, the
+  // branch) must fill the batches with the same pairs in the same order. The columns are bonded,
+  // their neighbours in x and y 0.05 mm apart and free: stirred, they collide and part.
+  BondLayerProps weak;
+  weak.tensile_strength_pa = weak.shear_strength_pa = 2e4;
+  size_t n_bonds = 0;
+  World base = stirred_bonded_lattice(weak, 3, &n_bonds, 5e-5);
+  REQUIRE(n_bonds == 11 * 11 * 9);
+  for (auto& v : base.p.vel) v *= 4.0;  // up to 0.2 m/s
+  World vector = base, scalar = base, branch = base;
+  vector.params.touch_test = scalar.params.touch_test = TouchTest::kCompact;
+  scalar.vector_compaction = false;
+  branch.params.touch_test = TouchTest::kBranch;
+  REQUIRE(vector.fuse_bonded_contacts);
+  REQUIRE(base.sort_every_rebuilds == 0);  // particle indices stay put, so pairs can be followed
+  std::set<std::pair<int32_t, int32_t>> bonded;
+  for (size_t b = 0; b < n_bonds; ++b) bonded.insert({base.bonds.i[b], base.bonds.j[b]});
+  // The free pairs touching (a stored shear force) step by step, and how often one parted.
+  size_t free_touching = 0, free_parted = 0;
+  std::set<std::pair<int32_t, int32_t>> before;
+  for (int s = 0; s < 2000; ++s) {
+    vector.step();
+    std::set<std::pair<int32_t, int32_t>> now;
+    for (size_t k = 0; k < vector.contacts.size(); ++k) {
+      const std::pair<int32_t, int32_t> pair{vector.contacts.i[k], vector.contacts.j[k]};
+      if (vector.contacts.shear[k].norm() > 0.0 && !bonded.count(pair)) now.insert(pair);
+    }
+    free_touching += now.size();
+    for (const auto& pair : before) free_parted += !now.count(pair);
+    before.swap(now);
+  }
+  scalar.run(2000);
+  branch.run(2000);
+  CHECK(free_touching > 1000);
+  CHECK(free_parted > 100);
+  CHECK(branch.touch_branch_steps() == 2000);
+  CHECK(vector.touch_branch_steps() == 0);
+  CHECK(scalar.state_hash() == vector.state_hash());
+  CHECK(branch.state_hash() == vector.state_hash());
 }
 
 TEST_CASE("a bonded pair pressed and sheared: bond and linear contact act in parallel, fused or not",

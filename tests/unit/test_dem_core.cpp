@@ -393,9 +393,9 @@ TEST_CASE("determinism: same config, seed and thread count give a bit-identical 
 
 TEST_CASE("the sweep's two touch tests and the timed choice between them give the same state bit for bit",
           "[core][determinism]") {
-  // The branch-free compaction and the branch fill the contact batches with the same pairs in the
-  // same order; the automatic mode switches between them on timings, which must never show in a
-  // result. The particles are stirred (random velocities up to 0.5 m/s) so that in 1200 steps
+  // The branch-free compaction (four candidates at a time with AVX2, else one at a time) and the
+  // branch fill the contact batches with the same pairs in the same order; the automatic mode
+  // switches between them on timings, which must never show in a result. The particles are stirred (random velocities up to 0.5 m/s) so that in 1200 steps
   // contacts form, slide and break, and the automatic mode probes five times.
   auto stirred = [](int threads) {
     World w = small_sample(threads, 21);
@@ -405,7 +405,10 @@ TEST_CASE("the sweep's two touch tests and the timed choice between them give th
   };
   for (int threads : {1, 2}) {
     World compact = stirred(threads), branch = stirred(threads), automatic = stirred(threads);
-    compact.params.touch_test = TouchTest::kCompact;
+    World scalar = stirred(threads);
+    compact.params.touch_test = scalar.params.touch_test = TouchTest::kCompact;
+    scalar.vector_compaction = false;
+    scalar.run(1200);
     branch.params.touch_test = TouchTest::kBranch;
     automatic.params.touch_test = TouchTest::kAuto;
     compact.run(1200);
@@ -424,6 +427,7 @@ TEST_CASE("the sweep's two touch tests and the timed choice between them give th
     CHECK(compact.contacts.size() > 0);
     CHECK(branch.state_hash() == compact.state_hash());
     CHECK(automatic.state_hash() == compact.state_hash());
+    CHECK(scalar.state_hash() == compact.state_hash());
   }
 }
 
