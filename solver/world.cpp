@@ -185,7 +185,7 @@ __attribute__((target("avx2"))) void scatter_pairs_avx2(const PairBatch& pb, int
 struct CompressTables {
   alignas(32) int32_t doubles[16][8];  // per mask of touching lanes: _mm256_permutevar8x32_ps indices
   alignas(16) int32_t words[16][4];    // the same for four 32-bit lanes (_mm_permutevar_ps)
-  int8_t count[16];                    // touching lanes
+  uint32_t flag_bytes[16];             // the four contact flags (bytes 0 or 1) of those lanes
 };
 constexpr CompressTables make_compress_tables() {
   CompressTables t{};
@@ -198,7 +198,7 @@ constexpr CompressTables make_compress_tables() {
         t.words[mask][s] = lane;
         ++s;
       }
-    t.count[mask] = static_cast<int8_t>(s);
+    for (int lane = 0; lane < 4; ++lane) t.flag_bytes[mask] |= static_cast<uint32_t>((mask >> lane) & 1) << (8 * lane);
     for (int rest = s; rest < 4; ++rest) {  // lanes past the touching ones: stored, then overwritten
       t.doubles[mask][2 * rest] = 2 * rest;
       t.doubles[mask][2 * rest + 1] = 2 * rest + 1;
@@ -220,7 +220,7 @@ constexpr CompressTables kCompress = make_compress_tables();
 // candidates at once (penetrate 1.009-1.012 x over per particle: few pairs per particle have no
 // bond, so per particle most lanes would be empty).
 template <bool kWide, bool kRouted, class Flush>
-__attribute__((target("avx2"))) int touch_compact_avx2(const int32_t i0, const int32_t i1, const int32_t* first,
+__attribute__((target("avx2,popcnt"))) int touch_compact_avx2(const int32_t i0, const int32_t i1, const int32_t* first,
                                                        const int32_t n_list, const int32_t* free_k,
                                                        const int32_t* ci, const int32_t* cj, const double* pos,
                                                        const double* radius, uint8_t* flag, Vec3* shear,
@@ -252,25 +252,28 @@ __attribute__((target("avx2"))) int touch_compact_avx2(const int32_t i0, const i
         _mm256_add_pd(_mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy)), _mm256_mul_pd(dz, dz));
     const int lane_mask = (1 << lanes) - 1;
     const int touching = _mm256_movemask_pd(_mm256_cmp_pd(d2, _mm256_mul_pd(rsum, rsum), _CMP_LT_OQ)) & lane_mask;
-    // Which pairs touched before: four flag bytes at once where they are consecutive.
-    int flagged = 0;
+    // Which pairs touched before (flag bytes 0 or 1): compared at once with the bytes the
+    // touching lanes would give (dense 1.007 x over a mask of the flags and its comparison).
+    uint32_t bytes = 0;
     if (!gathered) {
-      uint32_t bytes;
       std::memcpy(&bytes, flag + e, sizeof bytes);
-      const __m128i zero_bytes = _mm_cmpeq_epi8(_mm_cvtsi32_si128(static_cast<int>(bytes)), _mm_setzero_si128());
-      flagged = ~_mm_movemask_epi8(zero_bytes) & lane_mask;
+      if (lanes < 4) bytes &= (1u << (8 * lanes)) - 1;
     } else {
-      for (int l = 0; l < lanes; ++l) flagged |= (flag[kk[l]] != 0) << l;
+      for (int l = 0; l < lanes; ++l) bytes |= static_cast<uint32_t>(flag[kk[l]] != 0) << (8 * l);
     }
     // Pairs that came into touch or separated (rare): a separated pair loses its history.
-    for (int changed = flagged ^ touching; changed != 0; changed &= changed - 1) {
-      const int l = __builtin_ctz(changed);
-      const int32_t k = gathered ? kk[l] : e + l;
-      if ((touching >> l) & 1) {
-        flag[k] = 1;
-      } else {
-        flag[k] = 0;
-        shear[k].setZero();
+    if (bytes != kCompress.flag_bytes[touching]) {
+      int flagged = 0;
+      for (int l = 0; l < 4; ++l) flagged |= ((bytes >> (8 * l)) & 1) << l;
+      for (int changed = flagged ^ touching; changed != 0; changed &= changed - 1) {
+        const int l = __builtin_ctz(changed);
+        const int32_t k = gathered ? kk[l] : e + l;
+        if ((touching >> l) & 1) {
+          flag[k] = 1;
+        } else {
+          flag[k] = 0;
+          shear[k].setZero();
+        }
       }
     }
     const __m256i perm = _mm256_load_si256(reinterpret_cast<const __m256i*>(kCompress.doubles[touching]));
@@ -285,14 +288,15 @@ __attribute__((target("avx2"))) int touch_compact_avx2(const int32_t i0, const i
     _mm256_storeu_pd(pb.dx + m, packed(dx));
     _mm256_storeu_pd(pb.dy + m, packed(dy));
     _mm256_storeu_pd(pb.dz + m, packed(dz));
-    _mm256_storeu_pd(pb.ri + m, packed(ri));
+    if (kRouted) _mm256_storeu_pd(pb.ri + m, packed(ri));
+    else _mm256_storeu_pd(pb.ri + m, ri);  // one particle i: the same in every lane
     _mm256_storeu_pd(pb.rj + m, packed(rj));
     _mm_storeu_si128(reinterpret_cast<__m128i*>(pb.pair + m), packed4(kv));
-    _mm_storeu_si128(reinterpret_cast<__m128i*>(pb.first + m), packed4(iv));
+    _mm_storeu_si128(reinterpret_cast<__m128i*>(pb.first + m), kRouted ? packed4(iv) : iv);
     _mm_storeu_si128(reinterpret_cast<__m128i*>(pb.second + m), packed4(jv));
     top_j = _mm_max_epi32(top_j, jv);  // every j > i
     top_kv = _mm_max_epi32(top_kv, kv);
-    m += kCompress.count[touching];
+    m += __builtin_popcount(touching);
     if (m >= PairBatch::kSize) {
       // Full batches of 64, as the other forms (61-64 pairs per batch instead: settle 0.98-0.99 x,
       // dense 0.98 x); the group's pairs past the batch move to the front of the next one, and
