@@ -65,17 +65,27 @@ struct LaneContactForce {
   Lane3 shear, force;
 };
 
-template <bool kShearDash>
+// kMaySlip false: the caller knows that g is within the cap (lane_slips is false), and the
+// cap's square root and division are left out; the result is the same.
+inline bool lane_slips(const Lane3& g, double fn, double mu) {
+  const double fs_max = mu * std::abs(fn);
+  return (g.x * g.x + g.y * g.y) + g.z * g.z > fs_max * fs_max;
+}
+
+template <bool kShearDash, bool kMaySlip = true>
 inline LaneContactForce lane_coulomb_contact(Lane3 g, const Lane3& n, double fn, double mu, const Lane3& vt,
                                              double cs) {
-  const double fs_max = mu * std::abs(fn);
-  const double fs2 = (g.x * g.x + g.y * g.y) + g.z * g.z;
-  const bool slipping = fs2 > fs_max * fs_max;
-  const double cut = fs_max / std::sqrt(fs2);
-  const double cx = g.x * cut, cy = g.y * cut, cz = g.z * cut;
-  g.x = slipping ? cx : g.x;
-  g.y = slipping ? cy : g.y;
-  g.z = slipping ? cz : g.z;
+  bool slipping = false;
+  if constexpr (kMaySlip) {
+    const double fs_max = mu * std::abs(fn);
+    const double fs2 = (g.x * g.x + g.y * g.y) + g.z * g.z;
+    slipping = fs2 > fs_max * fs_max;
+    const double cut = fs_max / std::sqrt(fs2);
+    const double cx = g.x * cut, cy = g.y * cut, cz = g.z * cut;
+    g.x = slipping ? cx : g.x;
+    g.y = slipping ? cy : g.y;
+    g.z = slipping ? cz : g.z;
+  }
   Lane3 f{fn * n.x + g.x, fn * n.y + g.y, fn * n.z + g.z};
   if constexpr (kShearDash) {
     const double ex = f.x - cs * vt.x, ey = f.y - cs * vt.y, ez = f.z - cs * vt.z;

@@ -38,6 +38,41 @@ inline uint64_t pair_key(int32_t i, int32_t j) {
 // divide and square-root chains are in flight at once. Every lane performs the same IEEE
 // operations in the same order as the scalar law (Eigen's squaredNorm, dot and cross orders), so
 // the results are bit for bit those of one pair at a time.
+// pair_law's Coulomb pass. Always inlined (as turn_pass): an outlined function would be compiled
+// for the baseline target, not for the clone of pair_law that calls it.
+template <bool kShearDash, bool kMaySlip>
+__attribute__((always_inline)) inline void coulomb_pass(PairBatch& b, int m) {
+#pragma omp simd
+  for (int q = 0; q < m; ++q) {
+    const LaneContactForce c = lane_coulomb_contact<kShearDash, kMaySlip>(
+        {b.sx[q], b.sy[q], b.sz[q]}, {b.dx[q], b.dy[q], b.dz[q]}, b.fn[q], b.mu[q], {b.vtx[q], b.vty[q], b.vtz[q]},
+        kShearDash ? b.cs[q] : 0.0);
+    b.sx[q] = c.shear.x;
+    b.sy[q] = c.shear.y;
+    b.sz[q] = c.shear.z;
+    b.fx[q] = c.force.x;
+    b.fy[q] = c.force.y;
+    b.fz[q] = c.force.z;
+  }
+}
+
+// pair_law's shear-turn pass; kCheck: returns whether any pair then slips (else 1, as if one did).
+template <bool kCheck>
+__attribute__((always_inline)) inline int turn_pass(PairBatch& b, int m, double dt) {
+  int slips = 0;
+#pragma omp simd reduction(| : slips)
+  for (int q = 0; q < m; ++q) {
+    const Lane3 g = lane_turned_in_tangent_plane({b.sx[q], b.sy[q], b.sz[q]}, {b.dx[q], b.dy[q], b.dz[q]}, b.twist[q]);
+    const double ksdt = b.ks[q] * dt;
+    const Lane3 s{g.x - ksdt * b.vtx[q], g.y - ksdt * b.vty[q], g.z - ksdt * b.vtz[q]};
+    b.sx[q] = s.x;
+    b.sy[q] = s.y;
+    b.sz[q] = s.z;
+    if constexpr (kCheck) slips |= lane_slips(s, b.fn[q], b.mu[q]);
+  }
+  return kCheck ? slips : 1;
+}
+
 template <bool kNormalDash, bool kShearDash>
 CONEDEM_PAIR_LAW_CLONES void pair_law(PairBatch& b, int m, double dt) {
   // Geometry: unit normal (into dx, dy, dz) and overlap. One reciprocal and three products, not
@@ -81,27 +116,23 @@ CONEDEM_PAIR_LAW_CLONES void pair_law(PairBatch& b, int m, double dt) {
   // incremented by the tangential spring. A loop of its own: its division and square root are one
   // long chain per pair, and in a short loop the processor keeps more pairs' chains in flight
   // (on AVX2 dense 1.014-1.020 x, settle 1.016-1.021 x; docs/benchmarks.md, "Whole-row loads").
-#pragma omp simd
-  for (int q = 0; q < m; ++q) {
-    const Lane3 g = lane_turned_in_tangent_plane({b.sx[q], b.sy[q], b.sz[q]}, {b.dx[q], b.dy[q], b.dz[q]}, b.twist[q]);
-    const double ksdt = b.ks[q] * dt;
-    b.sx[q] = g.x - ksdt * b.vtx[q];
-    b.sy[q] = g.y - ksdt * b.vty[q];
-    b.sz[q] = g.z - ksdt * b.vtz[q];
+  // Coulomb slip and the contact force then. Where no pair of the batch slips (most batches of a
+  // packing at rest: 96 % on dense) the cap's square root and division are left out, with the
+  // same result. Whether one slips is checked in the turn's loop, where nearly every batch slips
+  // (settle: 99 %) only now and then: after each batch found slipping the next check waits
+  // twice as many batches as the last wait (1, 3, 7, ... up to 63), and a batch found without
+  // slip ends the waits. docs/benchmarks.md, "The touch test four at a time".
+  int slips = 1;
+  if (b.slip_check_in > 0) {
+    --b.slip_check_in;
+    turn_pass<false>(b, m, dt);
+  } else {
+    slips = turn_pass<true>(b, m, dt);
+    b.slip_check_gap = slips ? std::min(2 * b.slip_check_gap + 1, 63) : 0;
+    b.slip_check_in = b.slip_check_gap;
   }
-  // Coulomb slip and the contact force.
-#pragma omp simd
-  for (int q = 0; q < m; ++q) {
-    const LaneContactForce c = lane_coulomb_contact<kShearDash>({b.sx[q], b.sy[q], b.sz[q]}, {b.dx[q], b.dy[q], b.dz[q]},
-                                                                b.fn[q], b.mu[q], {b.vtx[q], b.vty[q], b.vtz[q]},
-                                                                kShearDash ? b.cs[q] : 0.0);
-    b.sx[q] = c.shear.x;
-    b.sy[q] = c.shear.y;
-    b.sz[q] = c.shear.z;
-    b.fx[q] = c.force.x;
-    b.fy[q] = c.force.y;
-    b.fz[q] = c.force.z;
-  }
+  if (slips) coulomb_pass<kShearDash, true>(b, m);
+  else coulomb_pass<kShearDash, false>(b, m);
   // Torques: arm_i x f on i (subtracted), arm_j x f on j.
 #pragma omp simd
   for (int q = 0; q < m; ++q) {
@@ -209,8 +240,8 @@ constexpr CompressTables make_compress_tables() {
 }
 constexpr CompressTables kCompress = make_compress_tables();
 
-// The candidates of particles i0 .. i1 - 1: pairs first[i] .. first[i + 1] - 1 of the list (n_list
-// pairs), or kRouted, positions in the list of pairs without a bond, whose pair indices are
+// The candidates of particles i0 .. i1 - 1: pairs first[i] .. first[i + 1] - 1 of the list,
+// or kRouted, positions in the list of pairs without a bond, whose pair indices are
 // free_k[e]. Returns the batch's pending pairs; top_p and top_k receive the batch's largest
 // particle and pair indices (over all its candidates: bounds for the gathers' row loads) before
 // each flush and at the end. kWide: whole-row loads of the positions (no candidate's particle is
@@ -221,7 +252,7 @@ constexpr CompressTables kCompress = make_compress_tables();
 // bond, so per particle most lanes would be empty).
 template <bool kWide, bool kRouted, class Flush>
 __attribute__((target("avx2,popcnt"))) int touch_compact_avx2(const int32_t i0, const int32_t i1, const int32_t* first,
-                                                       const int32_t n_list, const int32_t* free_k,
+                                                       const int32_t* free_k,
                                                        const int32_t* ci, const int32_t* cj, const double* pos,
                                                        const double* radius, uint8_t* flag, Vec3* shear,
                                                        PairBatch& pb, int32_t& top_p, int32_t& top_k,
@@ -330,6 +361,7 @@ __attribute__((target("avx2,popcnt"))) int touch_compact_avx2(const int32_t i0, 
             _mm_load_si128(reinterpret_cast<const __m128i*>(ii)), xi, yi, zi, radii(ii));
     }
   } else {
+    const int32_t e_block_end = first[i1];
     for (int32_t i = i0; i < i1; ++i) {
       const int32_t e1 = first[i + 1];
       int32_t e = first[i];
@@ -340,10 +372,10 @@ __attribute__((target("avx2,popcnt"))) int touch_compact_avx2(const int32_t i0, 
       const __m128i iv = _mm_set1_epi32(i);
       for (; e < e1; e += 4) {
         const int lanes = std::min(4, e1 - e);
-        // A short group reads the next particle's candidates as its missing lanes, inside the
-        // block (so within kWide's bound) but for the block's last particle, and inside the list
-        // but at its end: there the missing lanes repeat the group's first pair.
-        if (e + 4 > n_list || (lanes < 4 && i + 1 == i1)) {
+        // A short group reads the next particles' candidates as its missing lanes where they
+        // are the block's (so within kWide's bound and the list); past the block's last
+        // candidate the missing lanes repeat the group's first pair.
+        if (e + 4 > e_block_end) {
           for (int l = 0; l < 4; ++l) {
             kk[l] = e + (l < lanes ? l : 0);
             jj[l] = cj[kk[l]];
@@ -888,11 +920,10 @@ void World::sweep_partition(int t) {
           const bool wide = static_cast<size_t>(lim) + 1 < n_particles;
           const double* const rows = pos->data();
           auto flush = [&](int nq) { contact_batch(nq, true); };
-          const int32_t n_list = static_cast<int32_t>(n_pairs);
-          m = wide ? touch_compact_avx2<true, kRouted>(i0, i1, first, n_list, free_k, ci, cj, rows, radius, flag,
-                                                       shear, pb, tested_top_p, tested_top_k, flush)
-                   : touch_compact_avx2<false, kRouted>(i0, i1, first, n_list, free_k, ci, cj, rows, radius, flag,
-                                                        shear, pb, tested_top_p, tested_top_k, flush);
+          m = wide ? touch_compact_avx2<true, kRouted>(i0, i1, first, free_k, ci, cj, rows, radius, flag, shear, pb,
+                                                       tested_top_p, tested_top_k, flush)
+                   : touch_compact_avx2<false, kRouted>(i0, i1, first, free_k, ci, cj, rows, radius, flag, shear, pb,
+                                                        tested_top_p, tested_top_k, flush);
           if (m > 0) contact_batch(m, true);
           return;
         }

@@ -42,6 +42,8 @@ struct PairBatch {
   // out: force on j, torques on i (arm_i x f) and j (arm_j x f)
   alignas(64) double fx[kSize], fy[kSize], fz[kSize];
   alignas(64) double tix[kSize], tiy[kSize], tiz[kSize], tjx[kSize], tjy[kSize], tjz[kSize];
+  // pair_law's checks for batches without slip: batches until the next one, and the last wait.
+  int32_t slip_check_in = 0, slip_check_gap = 0;
 };
 
 // Per-body contact properties. Contact stiffnesses are the series combination of the two
