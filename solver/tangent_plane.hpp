@@ -65,13 +65,14 @@ struct LaneContactForce {
   Lane3 shear, force;
 };
 
-// kMaySlip false: the caller knows that g is within the cap (lane_slips is false), and the
-// cap's square root and division are left out; the result is the same.
+// Whether the shear force g exceeds the cap mu |fn| (lane_coulomb_contact's test).
 inline bool lane_slips(const Lane3& g, double fn, double mu) {
   const double fs_max = mu * std::abs(fn);
   return (g.x * g.x + g.y * g.y) + g.z * g.z > fs_max * fs_max;
 }
 
+// kMaySlip false: the caller knows that g is within the cap (lane_slips is false), and the
+// cap's square root and division are left out; the result is the same.
 template <bool kShearDash, bool kMaySlip = true>
 inline LaneContactForce lane_coulomb_contact(Lane3 g, const Lane3& n, double fn, double mu, const Lane3& vt,
                                              double cs) {

@@ -34,7 +34,8 @@ struct PairBatch {
   alignas(64) double dvx[kSize], dvy[kSize], dvz[kSize];  // v_j - v_i
   alignas(64) double wix[kSize], wiy[kSize], wiz[kSize], wjx[kSize], wjy[kSize], wjz[kSize];
   alignas(64) double kn[kSize], ks[kSize], mu[kSize], cn[kSize], cs[kSize];  // cn, cs: dashpots
-  alignas(64) int32_t pair[kSize + kSlack], first[kSize + kSlack], second[kSize + kSlack];  // the pair's index in the list, its i and j
+  // the pair's index in the list, its i and j
+  alignas(64) int32_t pair[kSize + kSlack], first[kSize + kSlack], second[kSize + kSlack];
   // in and out: the stored shear force
   alignas(64) double sx[kSize], sy[kSize], sz[kSize];
   // intermediate

@@ -395,8 +395,9 @@ TEST_CASE("the sweep's two touch tests and the timed choice between them give th
           "[core][determinism]") {
   // The branch-free compaction (four candidates at a time with AVX2, else one at a time) and the
   // branch fill the contact batches with the same pairs in the same order; the automatic mode
-  // switches between them on timings, which must never show in a result. The particles are stirred (random velocities up to 0.5 m/s) so that in 1200 steps
-  // contacts form, slide and break, and the automatic mode probes five times.
+  // switches between them on timings, which must never show in a result. The particles are
+  // stirred (random velocities up to 0.5 m/s) so that in 1200 steps contacts form, slide and
+  // break, and the automatic mode probes five times.
   auto stirred = [](int threads) {
     World w = small_sample(threads, 21);
     Rng rng(3);
