@@ -78,10 +78,8 @@ inline LaneContactForce lane_coulomb_contact(Lane3 g, const Lane3& n, double fn,
                                              double cs) {
   bool slipping = false;
   if constexpr (kMaySlip) {
-    const double fs_max = mu * std::abs(fn);
-    const double fs2 = (g.x * g.x + g.y * g.y) + g.z * g.z;
-    slipping = fs2 > fs_max * fs_max;
-    const double cut = fs_max / std::sqrt(fs2);
+    slipping = lane_slips(g, fn, mu);
+    const double cut = mu * std::abs(fn) / std::sqrt((g.x * g.x + g.y * g.y) + g.z * g.z);
     const double cx = g.x * cut, cy = g.y * cut, cz = g.z * cut;
     g.x = slipping ? cx : g.x;
     g.y = slipping ? cy : g.y;

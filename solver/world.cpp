@@ -32,12 +32,6 @@ inline uint64_t pair_key(int32_t i, int32_t j) {
 #define CONEDEM_PAIR_LAW_CLONES __attribute__((noinline, target_clones("default", "avx2", "avx512f")))
 #endif
 
-// The linear contact law on a batch of touching pairs, structure of arrays: the loops have no
-// gathers, no scatters and no branches (both sides of every condition are computed and one is
-// selected), so they vectorise; the law is cut into several short loops so that many pairs' long
-// divide and square-root chains are in flight at once. Every lane performs the same IEEE
-// operations in the same order as the scalar law (Eigen's squaredNorm, dot and cross orders), so
-// the results are bit for bit those of one pair at a time.
 // pair_law's Coulomb pass. Always inlined (as turn_pass): an outlined function would be compiled
 // for the baseline target, not for the clone of pair_law that calls it.
 template <bool kShearDash, bool kMaySlip>
@@ -73,6 +67,12 @@ __attribute__((always_inline)) inline int turn_pass(PairBatch& b, int m, double 
   return kCheck ? slips : 1;
 }
 
+// The linear contact law on a batch of touching pairs, structure of arrays: the loops have no
+// gathers, no scatters and no branches (both sides of every condition are computed and one is
+// selected), so they vectorise; the law is cut into several short loops so that many pairs' long
+// divide and square-root chains are in flight at once. Every lane performs the same IEEE
+// operations in the same order as the scalar law (Eigen's squaredNorm, dot and cross orders), so
+// the results are bit for bit those of one pair at a time.
 template <bool kNormalDash, bool kShearDash>
 CONEDEM_PAIR_LAW_CLONES void pair_law(PairBatch& b, int m, double dt) {
   // Geometry: unit normal (into dx, dy, dz) and overlap. One reciprocal and three products, not
@@ -319,11 +319,12 @@ __attribute__((target("avx2,popcnt"))) int touch_compact_avx2(const int32_t i0, 
     _mm256_storeu_pd(pb.dx + m, packed(dx));
     _mm256_storeu_pd(pb.dy + m, packed(dy));
     _mm256_storeu_pd(pb.dz + m, packed(dz));
-    if (kRouted) _mm256_storeu_pd(pb.ri + m, packed(ri));
+    if constexpr (kRouted) _mm256_storeu_pd(pb.ri + m, packed(ri));
     else _mm256_storeu_pd(pb.ri + m, ri);  // one particle i: the same in every lane
     _mm256_storeu_pd(pb.rj + m, packed(rj));
     _mm_storeu_si128(reinterpret_cast<__m128i*>(pb.pair + m), packed4(kv));
-    _mm_storeu_si128(reinterpret_cast<__m128i*>(pb.first + m), kRouted ? packed4(iv) : iv);
+    if constexpr (kRouted) _mm_storeu_si128(reinterpret_cast<__m128i*>(pb.first + m), packed4(iv));
+    else _mm_storeu_si128(reinterpret_cast<__m128i*>(pb.first + m), iv);
     _mm_storeu_si128(reinterpret_cast<__m128i*>(pb.second + m), packed4(jv));
     top_j = _mm_max_epi32(top_j, jv);  // every j > i
     top_kv = _mm_max_epi32(top_kv, kv);
@@ -805,7 +806,7 @@ void World::sweep_partition(int t) {
     // The contact law on the touching pairs, in batches: gather, law, scatter in list order, so
     // every particle receives its forces in the same order as one pair at a time.
     // The largest particle and pair indices of the batch, for the gathers' row loads, where the
-    // touch test's branch form has found them.
+    // touch test has found them (the branch form and the vector compaction).
     int32_t tested_top_p = 0, tested_top_k = 0;
     auto contact_batch = [&](const int nq, const bool indices_written) {
       const int32_t* const bk = pb.pair;
@@ -917,7 +918,7 @@ void World::sweep_partition(int t) {
         if (kAvx2 && vector_compaction) {
           // Four candidates at a time (touch_compact_avx2). lim bounds every candidate's particles.
           constexpr bool kRouted = decltype(free_only)::value;
-          const bool wide = static_cast<size_t>(lim) + 1 < n_particles;
+          const bool wide = row_loads(lim, n_particles) == RowLoads::kWide;
           const double* const rows = pos->data();
           auto flush = [&](int nq) { contact_batch(nq, true); };
           m = wide ? touch_compact_avx2<true, kRouted>(i0, i1, first, free_k, ci, cj, rows, radius, flag, shear, pb,
