@@ -45,17 +45,29 @@ inline Lane3 lane_relative_velocity(const Lane3& dv, const Lane3& wi, const Lane
   return {dv.x + (cj.x - ci.x), dv.y + (cj.y - ci.y), dv.z + (cj.z - ci.z)};
 }
 
-// rotate_in_tangent_plane, branch-free: both sides of its conditions computed, one selected.
-inline Lane3 lane_turned_in_tangent_plane(const Lane3& v, const Lane3& n, double twist_angle) {
-  const double mag2 = lane_dot(v, v);
+// rotate_in_tangent_plane in three steps, for loops that take them apart: v turned and projected
+// (not yet rescaled), with v's squared length mag2 and the result's new2; the rescale factor; and
+// the choice among v, the projection and the rescaled projection.
+inline Lane3 lane_turn_projected(const Lane3& v, const Lane3& n, double twist_angle, double& mag2, double& new2) {
+  mag2 = lane_dot(v, v);
   const Lane3 c = lane_cross(n, v);
   const Lane3 turned{v.x + twist_angle * c.x, v.y + twist_angle * c.y, v.z + twist_angle * c.z};
   const Lane3 r = lane_less_along(turned, n, lane_dot(turned, n));
-  const double new2 = lane_dot(r, r);
-  const double keep = std::sqrt(mag2 / new2);
+  new2 = lane_dot(r, r);
+  return r;
+}
+inline double lane_turn_rescale(double mag2, double new2) { return std::sqrt(mag2 / new2); }
+inline Lane3 lane_turn_chosen(const Lane3& v, const Lane3& r, double mag2, double new2, double keep) {
   const bool rotate = mag2 != 0.0, rescale = new2 > 0.0;
   return {rotate ? (rescale ? r.x * keep : r.x) : v.x, rotate ? (rescale ? r.y * keep : r.y) : v.y,
           rotate ? (rescale ? r.z * keep : r.z) : v.z};
+}
+
+// rotate_in_tangent_plane, branch-free: both sides of its conditions computed, one selected.
+inline Lane3 lane_turned_in_tangent_plane(const Lane3& v, const Lane3& n, double twist_angle) {
+  double mag2, new2;
+  const Lane3 r = lane_turn_projected(v, n, twist_angle, mag2, new2);
+  return lane_turn_chosen(v, r, mag2, new2, lane_turn_rescale(mag2, new2));
 }
 
 // The linear contact's Coulomb slip and force, branch-free: the turned and incremented shear

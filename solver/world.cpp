@@ -51,12 +51,29 @@ __attribute__((always_inline)) inline void coulomb_pass(PairBatch& b, int m) {
 }
 
 // pair_law's shear-turn pass; kCheck: returns whether any pair then slips (else 1, as if one did).
+// The turn in three loops: the projection, the rescale factors alone (a division and a square root
+// per pair, one long chain each: in a loop of their own many pairs' chains are in flight), then
+// the choice and the spring's increment. The operations of lane_turned_in_tangent_plane (dense
+// 1.010-1.019 x over one loop; settle and penetrate within their A/A; docs/benchmarks.md, "The
+// turn's rescale in a loop of its own").
 template <bool kCheck>
 __attribute__((always_inline)) inline int turn_pass(PairBatch& b, int m, double dt) {
+  alignas(64) double rx[PairBatch::kSize], ry[PairBatch::kSize], rz[PairBatch::kSize];
+  alignas(64) double mag2[PairBatch::kSize], new2[PairBatch::kSize], keep[PairBatch::kSize];
+#pragma omp simd
+  for (int q = 0; q < m; ++q) {
+    const Lane3 r =
+        lane_turn_projected({b.sx[q], b.sy[q], b.sz[q]}, {b.dx[q], b.dy[q], b.dz[q]}, b.twist[q], mag2[q], new2[q]);
+    rx[q] = r.x;
+    ry[q] = r.y;
+    rz[q] = r.z;
+  }
+#pragma omp simd
+  for (int q = 0; q < m; ++q) keep[q] = lane_turn_rescale(mag2[q], new2[q]);
   int slips = 0;
 #pragma omp simd reduction(| : slips)
   for (int q = 0; q < m; ++q) {
-    const Lane3 g = lane_turned_in_tangent_plane({b.sx[q], b.sy[q], b.sz[q]}, {b.dx[q], b.dy[q], b.dz[q]}, b.twist[q]);
+    const Lane3 g = lane_turn_chosen({b.sx[q], b.sy[q], b.sz[q]}, {rx[q], ry[q], rz[q]}, mag2[q], new2[q], keep[q]);
     const double ksdt = b.ks[q] * dt;
     const Lane3 s{g.x - ksdt * b.vtx[q], g.y - ksdt * b.vty[q], g.z - ksdt * b.vtz[q]};
     b.sx[q] = s.x;
@@ -113,9 +130,10 @@ CONEDEM_PAIR_LAW_CLONES void pair_law(PairBatch& b, int m, double dt) {
     b.twist[q] = 0.5 * lane_dot({wix + wjx, wiy + wjy, wiz + wjz}, {nx, ny, nz}) * dt;
   }
   // The stored shear force turned with the contact plane (rotate_in_tangent_plane) and
-  // incremented by the tangential spring. A loop of its own: its division and square root are one
-  // long chain per pair, and in a short loop the processor keeps more pairs' chains in flight
-  // (on AVX2 dense 1.014-1.020 x, settle 1.016-1.021 x; docs/benchmarks.md, "Whole-row loads").
+  // incremented by the tangential spring. Loops of their own: its division and square root are
+  // one long chain per pair, and in short loops the processor keeps more pairs' chains in flight
+  // (on AVX2 dense 1.014-1.020 x, settle 1.016-1.021 x; docs/benchmarks.md, "Whole-row loads";
+  // turn_pass has the rescale factors in a loop apart).
   // Coulomb slip and the contact force then. Where no pair of the batch slips (most batches of a
   // packing at rest: 96 % on dense) the cap's square root and division are left out, with the
   // same result. Whether one slips is checked in the turn's loop, where nearly every batch slips
