@@ -212,23 +212,12 @@ CONEDEM_BOND_LAW_CLONES void bond_law(BondBatch& b, int m, double dt, double bet
     // slip, the force on j (pair_law's operations). The turn's rescale factors in a loop apart, as
     // in pair_law's turn_pass (penetrate 1.024-1.035 x; docs/benchmarks.md, "The turn's rescale
     // in a loop of its own").
-    alignas(64) double rx[BondBatch::kSize], ry[BondBatch::kSize], rz[BondBatch::kSize];
-    alignas(64) double mag2[BondBatch::kSize], new2[BondBatch::kSize], keep[BondBatch::kSize];
-#pragma omp simd
-    for (int q = 0; q < m; ++q) {
-      const Lane3 r =
-          lane_turn_projected({b.csx[q], b.csy[q], b.csz[q]}, {b.dx[q], b.dy[q], b.dz[q]}, b.spin[q], mag2[q], new2[q]);
-      rx[q] = r.x;
-      ry[q] = r.y;
-      rz[q] = r.z;
-    }
-#pragma omp simd
-    for (int q = 0; q < m; ++q) keep[q] = lane_turn_rescale(mag2[q], new2[q]);
+    LaneTurns<BondBatch::kSize> turns;
+    turns.project(b.csx, b.csy, b.csz, b.dx, b.dy, b.dz, b.spin, m);
 #pragma omp simd
     for (int q = 0; q < m; ++q) {
       const Lane3 n{b.dx[q], b.dy[q], b.dz[q]};
-      const Lane3 g =
-          lane_turn_chosen({b.csx[q], b.csy[q], b.csz[q]}, {rx[q], ry[q], rz[q]}, mag2[q], new2[q], keep[q]);
+      const Lane3 g = turns.chosen({b.csx[q], b.csy[q], b.csz[q]}, q);
       const double ksdt = b.cks[q] * dt;
       const Lane3 vt{b.vtx[q], b.vty[q], b.vtz[q]};
       const LaneContactForce c = lane_coulomb_contact<kShearDash>(

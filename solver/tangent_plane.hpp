@@ -63,6 +63,31 @@ inline Lane3 lane_turn_chosen(const Lane3& v, const Lane3& r, double mag2, doubl
           rotate ? (rescale ? r.z * keep : r.z) : v.z};
 }
 
+// The first two steps for the lanes of a batch, each in a loop of its own (the rescale factors'
+// division and square root are one long chain per lane; alone in a loop, many lanes' chains are
+// in flight); then chosen(v, q) per lane. Always inlined, so that it is compiled for the
+// processor of the batched law's clone that calls it.
+template <int kLanes>
+struct LaneTurns {
+  alignas(64) double rx[kLanes], ry[kLanes], rz[kLanes], mag2[kLanes], new2[kLanes], keep[kLanes];
+  __attribute__((always_inline)) inline void project(const double* vx, const double* vy, const double* vz,
+                                                     const double* nx, const double* ny, const double* nz,
+                                                     const double* angle, int m) {
+#pragma omp simd
+    for (int q = 0; q < m; ++q) {
+      const Lane3 r = lane_turn_projected({vx[q], vy[q], vz[q]}, {nx[q], ny[q], nz[q]}, angle[q], mag2[q], new2[q]);
+      rx[q] = r.x;
+      ry[q] = r.y;
+      rz[q] = r.z;
+    }
+#pragma omp simd
+    for (int q = 0; q < m; ++q) keep[q] = lane_turn_rescale(mag2[q], new2[q]);
+  }
+  __attribute__((always_inline)) inline Lane3 chosen(const Lane3& v, int q) const {
+    return lane_turn_chosen(v, {rx[q], ry[q], rz[q]}, mag2[q], new2[q], keep[q]);
+  }
+};
+
 // rotate_in_tangent_plane, branch-free: both sides of its conditions computed, one selected.
 inline Lane3 lane_turned_in_tangent_plane(const Lane3& v, const Lane3& n, double twist_angle) {
   double mag2, new2;

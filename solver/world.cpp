@@ -58,22 +58,12 @@ __attribute__((always_inline)) inline void coulomb_pass(PairBatch& b, int m) {
 // turn's rescale in a loop of its own").
 template <bool kCheck>
 __attribute__((always_inline)) inline int turn_pass(PairBatch& b, int m, double dt) {
-  alignas(64) double rx[PairBatch::kSize], ry[PairBatch::kSize], rz[PairBatch::kSize];
-  alignas(64) double mag2[PairBatch::kSize], new2[PairBatch::kSize], keep[PairBatch::kSize];
-#pragma omp simd
-  for (int q = 0; q < m; ++q) {
-    const Lane3 r =
-        lane_turn_projected({b.sx[q], b.sy[q], b.sz[q]}, {b.dx[q], b.dy[q], b.dz[q]}, b.twist[q], mag2[q], new2[q]);
-    rx[q] = r.x;
-    ry[q] = r.y;
-    rz[q] = r.z;
-  }
-#pragma omp simd
-  for (int q = 0; q < m; ++q) keep[q] = lane_turn_rescale(mag2[q], new2[q]);
+  LaneTurns<PairBatch::kSize> turns;
+  turns.project(b.sx, b.sy, b.sz, b.dx, b.dy, b.dz, b.twist, m);
   int slips = 0;
 #pragma omp simd reduction(| : slips)
   for (int q = 0; q < m; ++q) {
-    const Lane3 g = lane_turn_chosen({b.sx[q], b.sy[q], b.sz[q]}, {rx[q], ry[q], rz[q]}, mag2[q], new2[q], keep[q]);
+    const Lane3 g = turns.chosen({b.sx[q], b.sy[q], b.sz[q]}, q);
     const double ksdt = b.ks[q] * dt;
     const Lane3 s{g.x - ksdt * b.vtx[q], g.y - ksdt * b.vty[q], g.z - ksdt * b.vtz[q]};
     b.sx[q] = s.x;
