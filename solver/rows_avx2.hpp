@@ -39,11 +39,15 @@ CONEDEM_AVX2 void columns4(const double* rows, const int32_t* idx, __m256d& x, _
   z = _mm256_permute2f128_pd(t0, t2, 0x31);
 }
 
-// The inverse: lanes q .. q + 3 of three coordinate arrays as four rows (x, y, z, -).
+// The inverse: lanes q .. q + 3 of three coordinate arrays as four rows (x, y, z, -0.0). The
+// fourth element is -0.0 because x + (-0.0) == x for every x (+0.0 would turn -0.0 into +0.0):
+// added to a whole 32-byte row (a Vec3 and the next row's first double), the row leaves that
+// double as it was.
 CONEDEM_AVX2 void rows4(const double* x, const double* y, const double* z, __m256d r[4]) {
   const __m256d vx = _mm256_loadu_pd(x), vy = _mm256_loadu_pd(y), vz = _mm256_loadu_pd(z);
+  const __m256d nz = _mm256_set1_pd(-0.0);
   const __m256d t0 = _mm256_unpacklo_pd(vx, vy), t1 = _mm256_unpackhi_pd(vx, vy);  // x0 y0 x2 y2, x1 y1 x3 y3
-  const __m256d t2 = _mm256_unpacklo_pd(vz, vz), t3 = _mm256_unpackhi_pd(vz, vz);  // z0 z0 z2 z2, z1 z1 z3 z3
+  const __m256d t2 = _mm256_unpacklo_pd(vz, nz), t3 = _mm256_unpackhi_pd(vz, nz);  // z0 -0 z2 -0, z1 -0 z3 -0
   r[0] = _mm256_permute2f128_pd(t0, t2, 0x20);
   r[1] = _mm256_permute2f128_pd(t1, t3, 0x20);
   r[2] = _mm256_permute2f128_pd(t0, t2, 0x31);

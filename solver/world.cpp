@@ -178,21 +178,37 @@ CONEDEM_AVX2 void scatter_lane(const PairBatch& pb, int q, __m256d f, __m256d t_
   const int32_t i = pb.first[q], j = pb.second[q];
   double* const sh = shear[pb.pair[q]].data();
   sh[0] = pb.sx[q], sh[1] = pb.sy[q], sh[2] = pb.sz[q];
+  // The partition's last particle (end - 1) is read and written by three-double widths: its next
+  // row belongs to the next partition, which another thread may be writing.
+  const int32_t last_owned = sink.end - 1;
   if (i != run.i) {
     store3(force[run.i].data(), run.f);
     store3(torque[run.i].data(), run.t);
     run.i = i;
-    run.f = load3(force[i].data());
-    run.t = load3(torque[i].data());
+    // Whole rows (the fourth element is never stored; settle 1.007-1.012 x, dense 1.004-1.006 x).
+    const bool whole = i < last_owned;
+    run.f = whole ? _mm256_loadu_pd(force[i].data()) : load3(force[i].data());
+    run.t = whole ? _mm256_loadu_pd(torque[i].data()) : load3(torque[i].data());
   }
   run.f = _mm256_sub_pd(run.f, f);
   run.t = _mm256_sub_pd(run.t, t_i);
-  // (loads before stores: force and torque alias below 4 KiB, see ForceSink::add)
+  // j's force and torque by whole rows: one 32-byte load and store each instead of three and three;
+  // the fourth double, the next row's first, is written back unchanged (rows4's -0.0). The spill's
+  // slots are padded by one double. (Dense 1.020-1.027 x, settle 1.028-1.033 x. The same in the
+  // bond loads lost, 0.98 x: there the rows were last stored by three-double widths, and a
+  // whole-row load is not forwarded from those stores; docs/benchmarks.md, "Whole-row adds in the
+  // contact scatter".) Loads before stores: force and torque alias below 4 KiB, see ForceSink::add.
   double *fj, *tj;
   sink.slots(j, fj, tj);
-  const __m256d f0 = load3(fj), t0 = load3(tj);
-  store3(fj, _mm256_add_pd(f0, f));
-  store3(tj, _mm256_add_pd(t0, t_j));
+  if (j != last_owned) {
+    const __m256d f0 = _mm256_loadu_pd(fj), t0 = _mm256_loadu_pd(tj);
+    _mm256_storeu_pd(fj, _mm256_add_pd(f0, f));
+    _mm256_storeu_pd(tj, _mm256_add_pd(t0, t_j));
+  } else {
+    const __m256d f0 = load3(fj), t0 = load3(tj);
+    store3(fj, _mm256_add_pd(f0, f));
+    store3(tj, _mm256_add_pd(t0, t_j));
+  }
 }
 
 __attribute__((target("avx2"))) void scatter_pairs_avx2(const PairBatch& pb, int nq, Vec3* force, Vec3* torque,
@@ -204,12 +220,15 @@ __attribute__((target("avx2"))) void scatter_pairs_avx2(const PairBatch& pb, int
     rows4(pb.fx + q, pb.fy + q, pb.fz + q, f);
     rows4(pb.tix + q, pb.tiy + q, pb.tiz + q, a);
     rows4(pb.tjx + q, pb.tjy + q, pb.tjz + q, b);
+    // Unrolled: with the lane's two forms GCC would otherwise keep the rows on the stack and loop
+    // over them (more instructions than with three-double adds).
+#pragma GCC unroll 4
     for (int c = 0; c < 4; ++c) scatter_lane(pb, q + c, f[c], a[c], b[c], force, torque, shear, sink, run);
   }
   for (; q < nq; ++q)
-    scatter_lane(pb, q, _mm256_set_pd(0.0, pb.fz[q], pb.fy[q], pb.fx[q]),
-                 _mm256_set_pd(0.0, pb.tiz[q], pb.tiy[q], pb.tix[q]), _mm256_set_pd(0.0, pb.tjz[q], pb.tjy[q], pb.tjx[q]),
-                 force, torque, shear, sink, run);
+    scatter_lane(pb, q, _mm256_set_pd(-0.0, pb.fz[q], pb.fy[q], pb.fx[q]),
+                 _mm256_set_pd(-0.0, pb.tiz[q], pb.tiy[q], pb.tix[q]),
+                 _mm256_set_pd(-0.0, pb.tjz[q], pb.tjy[q], pb.tjx[q]), force, torque, shear, sink, run);
   store3(force[run.i].data(), run.f);
   store3(torque[run.i].data(), run.t);
 }
@@ -697,7 +716,8 @@ void World::plan(bool structure) {
         break;
       }
     PartitionScratch& sc = scratch_[t];
-    sc.spill.assign(6 * static_cast<size_t>(pl.hi - pl.end + 1), 0.0);
+    // One double past the last slot: the contact scatter adds whole 32-byte rows (scatter_lane).
+    sc.spill.assign(6 * static_cast<size_t>(pl.hi - pl.end + 1) + 1, 0.0);
     if (uniform_material_) {
       // One material: its pair properties stay in the batch (the gather skips them).
       const PairProps& pp = pair_props_[p.material[0] * n_materials_ + p.material[0]];

@@ -256,7 +256,7 @@ class World {
   template <class T>
   using LineVector = std::vector<T, LineAllocator<T>>;
   struct alignas(kCacheLineBytes) PartitionScratch {
-    LineVector<double> spill;              // 6 doubles (force, torque) per particle in [end, hi]
+    LineVector<double> spill;              // 6 doubles (force, torque) per particle in [end, hi], and one more
     LineVector<int32_t> block_hi;          // per block of kBlock owned particles: the largest index it writes to
     LineVector<PairBatch> batch = LineVector<PairBatch>(1);  // the contact law's operands
     LineVector<BondBatch> bond_batch = LineVector<BondBatch>(1);  // the bond law's operands
