@@ -74,11 +74,11 @@ bool World::bond_one(size_t k, Vec3& f_j, Vec3& t_i, Vec3& t_j) {
   const double dist = d.norm();
   const Vec3 n = d * (1.0 / dist);  // one division, as the batched law
   const double gap = dist - p.radius[i] - p.radius[j];  // negative when overlapping
-  // The bond acts at the middle of the gap (or overlap) between the two surfaces.
-  const Vec3 arm_i = n * (p.radius[i] + 0.5 * gap);
-  const Vec3 arm_j = -n * (p.radius[j] + 0.5 * gap);
-  // The batched law's order: the centres' difference plus the spins' difference.
-  const Vec3 vrel = (p.vel[j] - p.vel[i]) + (p.angvel[j].cross(arm_j) - p.angvel[i].cross(arm_i));
+  // The bond acts at the middle of the gap (or overlap) between the two surfaces: the arms are
+  // s_i n and -s_j n.
+  const double si = p.radius[i] + 0.5 * gap, sj = p.radius[j] + 0.5 * gap;
+  // The batched law's form (lane_contact_velocity): dv + n x (s_i w_i + s_j w_j).
+  const Vec3 vrel = (p.vel[j] - p.vel[i]) + n.cross(si * p.angvel[i] + sj * p.angvel[j]);
   const double vn = vrel.dot(n);
   const Vec3 vt = vrel - vn * n;
   const Vec3 wrel = p.angvel[j] - p.angvel[i];
@@ -114,8 +114,9 @@ bool World::bond_one(size_t k, Vec3& f_j, Vec3& t_i, Vec3& t_j) {
   }
   f_j = -fn * n + fs;          // on j
   const Vec3 m = mt * n + mb;  // on j
-  t_j = arm_j.cross(f_j) + m;
-  t_i = -(arm_i.cross(f_j) + m);
+  const Vec3 c = n.cross(f_j);  // arm_i x f_j = s_i c, arm_j x f_j = -s_j c
+  t_j = (-sj) * c + m;
+  t_i = -(si * c + m);
   return true;
 }
 
@@ -155,15 +156,12 @@ CONEDEM_BOND_LAW_CLONES void bond_law(BondBatch& b, int m, double dt, double bet
     const double nx = b.dx[q], ny = b.dy[q], nz = b.dz[q];
     const double gap = (dist - b.ri[q]) - b.rj[q];
     const double si = b.ri[q] + 0.5 * gap, sj = b.rj[q] + 0.5 * gap;
-    const double aix = nx * si, aiy = ny * si, aiz = nz * si;
-    const double ajx = -nx * sj, ajy = -ny * sj, ajz = -nz * sj;
-    b.aix[q] = aix, b.aiy[q] = aiy, b.aiz[q] = aiz;
-    b.ajx[q] = ajx, b.ajy[q] = ajy, b.ajz[q] = ajz;
+    b.si[q] = si;
+    b.sj[q] = sj;
     const double wix = b.wix[q], wiy = b.wiy[q], wiz = b.wiz[q];
     const double wjx = b.wjx[q], wjy = b.wjy[q], wjz = b.wjz[q];
-    const Lane3 vr = lane_relative_velocity({b.dvx[q], b.dvy[q], b.dvz[q]}, {wix, wiy, wiz}, {aix, aiy, aiz},
-                                            {wjx, wjy, wjz}, {ajx, ajy, ajz});
     const Lane3 n{nx, ny, nz};
+    const Lane3 vr = lane_contact_velocity({b.dvx[q], b.dvy[q], b.dvz[q]}, n, si, {wix, wiy, wiz}, sj, {wjx, wjy, wjz});
     const double vn = lane_dot(vr, n);
     const Lane3 vt = lane_less_along(vr, n, vn);
     b.vtx[q] = vt.x;
@@ -263,17 +261,18 @@ CONEDEM_BOND_LAW_CLONES void bond_law(BondBatch& b, int m, double dt, double bet
       my = bond_on ? my : 0.0;
       mz = bond_on ? mz : 0.0;
     }
-    const double aix = b.aix[q], aiy = b.aiy[q], aiz = b.aiz[q];
-    const double ajx = b.ajx[q], ajy = b.ajy[q], ajz = b.ajz[q];
+    // arm_i x f = s_i (n x f), arm_j x f = -s_j (n x f), as pair_law's torques.
+    const Lane3 c = lane_cross({nx, ny, nz}, {fx, fy, fz});
+    const double si = b.si[q], msj = -b.sj[q];
     b.out[0][q] = fx;
     b.out[1][q] = fy;
     b.out[2][q] = fz;
-    b.out[3][q] = -((aiy * fz - aiz * fy) + mx);
-    b.out[4][q] = -((aiz * fx - aix * fz) + my);
-    b.out[5][q] = -((aix * fy - aiy * fx) + mz);
-    b.out[6][q] = (ajy * fz - ajz * fy) + mx;
-    b.out[7][q] = (ajz * fx - ajx * fz) + my;
-    b.out[8][q] = (ajx * fy - ajy * fx) + mz;
+    b.out[3][q] = -(si * c.x + mx);
+    b.out[4][q] = -(si * c.y + my);
+    b.out[5][q] = -(si * c.z + mz);
+    b.out[6][q] = msj * c.x + mx;
+    b.out[7][q] = msj * c.y + my;
+    b.out[8][q] = msj * c.z + mz;
   }
 }
 

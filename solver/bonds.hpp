@@ -57,7 +57,7 @@ struct BondBatch {
   // in and out: the bond's stored forces and moments
   alignas(64) double fn[kSize], fsx[kSize], fsy[kSize], fsz[kSize], mt[kSize], mbx[kSize], mby[kSize], mbz[kSize];
   // intermediate
-  alignas(64) double aix[kSize], aiy[kSize], aiz[kSize], ajx[kSize], ajy[kSize], ajz[kSize];
+  alignas(64) double si[kSize], sj[kSize];  // the arms' lengths: arm_i = si n, arm_j = -sj n
   alignas(64) double dist[kSize], area[kSize], inertia[kSize], polar[kSize], spin[kSize];
   alignas(64) double vtx[kSize], vty[kSize], vtz[kSize], wtw[kSize], wbx[kSize], wby[kSize], wbz[kSize];
   // out: force on j, torques on i and j, and the failure (0 intact, 1 tension, 2 shear; a double

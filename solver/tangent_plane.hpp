@@ -37,12 +37,16 @@ inline Lane3 lane_less_along(const Lane3& v, const Lane3& n, double along) {
   return {v.x - along * n.x, v.y - along * n.y, v.z - along * n.z};
 }
 
-// Velocity of j's surface point relative to i's at the contact: (v_j - v_i) + (w_j x a_j - w_i x a_i),
-// from the centres' relative velocity dv = v_j - v_i (the batches gather it as one difference).
-inline Lane3 lane_relative_velocity(const Lane3& dv, const Lane3& wi, const Lane3& ai, const Lane3& wj,
-                                    const Lane3& aj) {
-  const Lane3 ci = lane_cross(wi, ai), cj = lane_cross(wj, aj);
-  return {dv.x + (cj.x - ci.x), dv.y + (cj.y - ci.y), dv.z + (cj.z - ci.z)};
+// Velocity of j's surface point relative to i's at the contact point, (v_j - v_i) + (w_j x a_j -
+// w_i x a_i) with the arms a_i = s_i n and a_j = -s_j n along the unit normal n, written as
+// dv + n x (s_i w_i + s_j w_j): one cross product instead of two and no arms (the same vector,
+// rounded otherwise; dense 1.016-1.019 x, settle 1.021-1.023 x in one process; docs/benchmarks.md,
+// "Whole-row adds in the contact scatter; one cross product"). dv = v_j - v_i: the batches gather
+// it as one difference.
+inline Lane3 lane_contact_velocity(const Lane3& dv, const Lane3& n, double si, const Lane3& wi, double sj,
+                                   const Lane3& wj) {
+  const Lane3 c = lane_cross(n, {si * wi.x + sj * wj.x, si * wi.y + sj * wj.y, si * wi.z + sj * wj.z});
+  return {dv.x + c.x, dv.y + c.y, dv.z + c.z};
 }
 
 // rotate_in_tangent_plane in three steps, for loops that take them apart: v turned and projected

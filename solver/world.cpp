@@ -102,12 +102,10 @@ CONEDEM_PAIR_LAW_CLONES void pair_law(PairBatch& b, int m, double dt) {
     const double nx = b.dx[q], ny = b.dy[q], nz = b.dz[q];
     const double overlap = b.ov[q];
     const double si = b.ri[q] - 0.5 * overlap, sj = b.rj[q] - 0.5 * overlap;
-    const double aix = nx * si, aiy = ny * si, aiz = nz * si;
-    const double ajx = -nx * sj, ajy = -ny * sj, ajz = -nz * sj;
     const double wix = b.wix[q], wiy = b.wiy[q], wiz = b.wiz[q];
     const double wjx = b.wjx[q], wjy = b.wjy[q], wjz = b.wjz[q];
-    const Lane3 vr = lane_relative_velocity({b.dvx[q], b.dvy[q], b.dvz[q]}, {wix, wiy, wiz}, {aix, aiy, aiz},
-                                            {wjx, wjy, wjz}, {ajx, ajy, ajz});
+    const Lane3 vr = lane_contact_velocity({b.dvx[q], b.dvy[q], b.dvz[q]}, {nx, ny, nz}, si, {wix, wiy, wiz}, sj,
+                                           {wjx, wjy, wjz});
     const double vn = lane_dot(vr, {nx, ny, nz});
     const Lane3 vt = lane_less_along(vr, {nx, ny, nz}, vn);
     b.vtx[q] = vt.x;
@@ -141,21 +139,19 @@ CONEDEM_PAIR_LAW_CLONES void pair_law(PairBatch& b, int m, double dt) {
   }
   if (slips) coulomb_pass<kShearDash, true>(b, m);
   else coulomb_pass<kShearDash, false>(b, m);
-  // Torques: arm_i x f on i (subtracted), arm_j x f on j.
+  // Torques: arm_i x f on i (subtracted), arm_j x f on j; with arm_i = s_i n and arm_j = -s_j n,
+  // s_i (n x f) and -s_j (n x f) (one cross product; see lane_contact_velocity).
 #pragma omp simd
   for (int q = 0; q < m; ++q) {
-    const double nx = b.dx[q], ny = b.dy[q], nz = b.dz[q];
     const double overlap = b.ov[q];
     const double si = b.ri[q] - 0.5 * overlap, sj = b.rj[q] - 0.5 * overlap;
-    const double aix = nx * si, aiy = ny * si, aiz = nz * si;
-    const double ajx = -nx * sj, ajy = -ny * sj, ajz = -nz * sj;
-    const double fx = b.fx[q], fy = b.fy[q], fz = b.fz[q];
-    b.tix[q] = aiy * fz - aiz * fy;
-    b.tiy[q] = aiz * fx - aix * fz;
-    b.tiz[q] = aix * fy - aiy * fx;
-    b.tjx[q] = ajy * fz - ajz * fy;
-    b.tjy[q] = ajz * fx - ajx * fz;
-    b.tjz[q] = ajx * fy - ajy * fx;
+    const Lane3 c = lane_cross({b.dx[q], b.dy[q], b.dz[q]}, {b.fx[q], b.fy[q], b.fz[q]});
+    b.tix[q] = si * c.x;
+    b.tiy[q] = si * c.y;
+    b.tiz[q] = si * c.z;
+    b.tjx[q] = -sj * c.x;
+    b.tjy[q] = -sj * c.y;
+    b.tjz[q] = -sj * c.z;
   }
 }
 

@@ -239,8 +239,14 @@ TEST_CASE("sphere on an incline rolls at 5/7 g sin(theta) or slides at g (sin - 
 TEST_CASE("settled pile: floor and wall loads add up to the weight, frictional walls carry part", "[core][conservation]") {
   // Reference: static equilibrium of the whole sample (sum of external forces = 0); with
   // frictional side walls part of the weight goes into them (Janssen's silo effect).
-  // Deposited with its working friction and not trimmed: trimming unloads the top and the
-  // elastic rebound reverses the wall friction, which is a different (also physical) state.
+  // The share the side walls carry after a deposit alone has no fixed sign: the pile's last
+  // elastic rebound can reverse the wall friction (measured: -0.08 to +0.25 of the weight over
+  // seeds and rounding). So the settled pile is then loaded by gravity raised by half: every
+  // particle moves down against the walls, which mobilises their friction upwards on the pile
+  // and the walls' share downwards, whatever the deposit left.
+  // Dashpots of 0.2 of critical damping: with local damping alone the top layer's rattlers kept
+  // the unbalanced ratio above 1e-4 for 0.8 M steps or more, and whether it got below within the
+  // budget turned on rounding (a change of operation order in the contact law tipped it).
   Scenario s;
   s.seed = 3;
   s.container.side_m = 0.03;
@@ -249,17 +255,30 @@ TEST_CASE("settled pile: floor and wall loads add up to the weight, frictional w
   s.particles.radius_max_m = 0.003;
   s.particles.friction = 0.5;
   s.walls.friction = 0.5;
+  s.contact.damping_normal_ratio = 0.2;
+  s.contact.damping_shear_ratio = 0.2;
   s.settle.ratio_target = 1e-4;
   World w = make_world(s);
   w.params.local_damping = 0.3;
   generate_particles(w, s, 250);
   const SettleReport rep = settle(w, s.settle, 1000000);
   REQUIRE(rep.converged);
-  w.params.local_damping = 0.7;
-  w.run(2000);
-  const double weight = w.total_mass() * 9.81;
+  const Vec3 g0 = w.params.gravity;
+  for (int k = 1; k <= 100; ++k) {  // slowly, so that the pile is loaded, not shaken
+    w.params.gravity = g0 * (1.0 + 0.5 * k / 100.0);
+    w.run(1000);
+  }
+  const SettleReport loaded = settle(w, s.settle, 400000);
+  REQUIRE(loaded.converged);
+  const double weight = w.total_mass() * -w.params.gravity.z();
   double floor_z = 0.0, sides_z = 0.0;
-  for (const auto& wall : w.walls) (wall.name == "floor" ? floor_z : sides_z) += -wall.force.z();
+  for (const auto& wall : w.walls) {
+    (wall.name == "floor" ? floor_z : sides_z) += -wall.force.z();
+    // Coulomb's bound on each wall: every contact's friction is at most mu_w times its normal
+    // force, and the normal forces on a plane all point one way, so the sums obey it too.
+    const Vec3 normal = wall.force.dot(wall.normal) * wall.normal;
+    CHECK((wall.force - normal).norm() <= s.walls.friction * normal.norm() * (1.0 + 1e-9));
+  }
   CHECK((floor_z + sides_z) == Approx(weight).epsilon(1e-3));
   CHECK(sides_z > 0.02 * weight);  // the side walls hold a visible share
   CHECK(floor_z < weight);
