@@ -274,10 +274,12 @@ TEST_CASE("settled pile: floor and wall loads add up to the weight, frictional w
   double floor_z = 0.0, sides_z = 0.0;
   for (const auto& wall : w.walls) {
     (wall.name == "floor" ? floor_z : sides_z) += -wall.force.z();
-    // Coulomb's bound on each wall: every contact's friction is at most mu_w times its normal
-    // force, and the normal forces on a plane all point one way, so the sums obey it too.
+    // Coulomb's bound on each wall: every contact's shear spring is capped at mu_w times its
+    // normal force, and the normal forces on a plane all point one way, so the sums obey it too
+    // (the shear dashpots add c_s v_t to sticking contacts, nothing measurable at rest; the walls
+    // measured at 0.06-0.50 of the bound).
     const Vec3 normal = wall.force.dot(wall.normal) * wall.normal;
-    CHECK((wall.force - normal).norm() <= s.walls.friction * normal.norm() * (1.0 + 1e-9));
+    CHECK((wall.force - normal).norm() <= s.walls.friction * normal.norm() * (1.0 + 1e-6));
   }
   CHECK((floor_z + sides_z) == Approx(weight).epsilon(1e-3));
   CHECK(sides_z > 0.02 * weight);  // the side walls hold a visible share
