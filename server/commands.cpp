@@ -351,7 +351,7 @@ int cmd_bench(int argc, char** argv) {
                 {"particle_steps_per_s", b.particle_steps_per_s},
                 {"peak_rss_mb", b.peak_rss_mb}, {"bytes_per_particle", b.peak_rss_mb * 1048576.0 / b.n},
                 {"kinetic_energy_j", b.final_kinetic_j}, {"mean_z_m", b.mean_z_m},
-                {"n_contacts", b.n_contacts},
+                {"n_contacts", b.n_contacts},   {"state_hash", hex_hash(b.state_hash)},
                 {"touch_branch_fraction", static_cast<double>(b.touch_branch_steps) / static_cast<double>(b.steps)},
                 {"thread_busy_s", b.thread_busy_s}};
       std::printf("%s\n", line.dump().c_str());

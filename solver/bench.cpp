@@ -117,6 +117,12 @@ World make_bench_world(const std::string& problem, size_t n, int threads) {
   return w;
 }
 
+std::string hex_hash(uint64_t h) {
+  char text[17];
+  std::snprintf(text, sizeof text, "%016llx", static_cast<unsigned long long>(h));
+  return text;
+}
+
 BenchResult run_bench(const std::string& problem, size_t n, long long steps, int threads, const std::string& dump_path,
                       TouchTest touch_test) {
   const auto t0 = std::chrono::steady_clock::now();
@@ -140,6 +146,7 @@ BenchResult run_bench(const std::string& problem, size_t n, long long steps, int
   r.particle_steps_per_s = r.loop_s > 0 ? static_cast<double>(n) * steps / r.loop_s : 0.0;
   r.peak_rss_mb = peak_rss_mb();
   r.final_kinetic_j = w.kinetic_energy();
+  r.state_hash = w.state_hash();
   double z = 0;
   for (const auto& x : w.p.pos) z += x.z();
   r.mean_z_m = z / n;
@@ -215,6 +222,7 @@ json run_penetrate_bench(Scenario s, long long steps, int threads, const std::st
               {"bytes_per_particle", rss_mb * 1048576.0 / std::max(1.0, n)},
               {"n_bonds", n_bonds},
               {"bonds_intact_end", run.bonds_end.intact},
+              {"state_hash", hex_hash(w.state_hash())},
               {"dt_s", run.dt_s},
               {"velocity_m_s", s.penetration.velocity_m_s},
               {"depth_m", s.penetration.depth_m},

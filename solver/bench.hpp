@@ -1,6 +1,7 @@
 #pragma once
 // The reference problems of the peer benchmark (../shared/bench): the same FCC lattice, the
 // same contact parameters, so ConeDEM's throughput compares with LAMMPS and LIGGGHTS.
+#include <cstdint>
 #include <string>
 #include <vector>
 
@@ -20,6 +21,7 @@ struct BenchResult {
   double peak_rss_mb = 0.0;
   double setup_s = 0.0;
   double final_kinetic_j = 0.0;
+  uint64_t state_hash = 0;  // World::state_hash at the end: equal hashes, bit-for-bit equal runs
   double mean_z_m = 0.0;
   size_t n_contacts = 0;
   long long touch_branch_steps = 0;  // steps whose touch test was the branching form
@@ -38,6 +40,9 @@ BenchResult run_bench(const std::string& problem, size_t n, long long steps, int
 // and the wall time the whole push to the target depth takes at the measured rate.
 // fuse_bonded_contacts: World::fuse_bonded_contacts (false: the bonded pairs' contacts through the
 // touch test, to compare the two forms).
+// A state hash as 16 hexadecimal digits (the bench lines' "state_hash").
+std::string hex_hash(uint64_t h);
+
 json run_penetrate_bench(Scenario s, long long steps, int threads, const std::string& cache_dir,
                          TouchTest touch_test = TouchTest::kAuto, bool fuse_bonded_contacts = true);
 double peak_rss_mb();
