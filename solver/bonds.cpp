@@ -11,6 +11,17 @@
 
 namespace conedem {
 
+std::vector<Vec3> Vec3Columns::rows() const {
+  std::vector<Vec3> r(size());
+  for (size_t k = 0; k < r.size(); ++k) r[k] = (*this)[k];
+  return r;
+}
+
+void Vec3Columns::assign_rows(const std::vector<Vec3>& rows) {
+  x.resize(rows.size()), y.resize(rows.size()), z.resize(rows.size());
+  for (size_t k = 0; k < rows.size(); ++k) set(k, rows[k]);
+}
+
 void BondList::add(int32_t a, int32_t b, uint8_t layer_index, double bond_radius, double strength_factor) {
   if (a > b) std::swap(a, b);
   i.push_back(a);
@@ -37,6 +48,23 @@ BondCounts BondList::counts() const {
 
 void BondList::clear() { *this = BondList{}; }
 
+bool BondList::sort_by_first() {
+  const size_t nb = size();
+  if (std::is_sorted(i.begin(), i.end())) return false;
+  std::vector<size_t> order(nb);
+  for (size_t k = 0; k < nb; ++k) order[k] = k;
+  std::stable_sort(order.begin(), order.end(), [&](size_t a, size_t b) { return i[a] < i[b]; });
+  auto permute = [&](auto& v) {
+    std::remove_reference_t<decltype(v)> sorted(nb);
+    for (size_t k = 0; k < nb; ++k) sorted[k] = v[order[k]];
+    v.swap(sorted);
+  };
+  permute(i), permute(j), permute(layer), permute(state), permute(radius), permute(fn);
+  permute(fs.x), permute(fs.y), permute(fs.z), permute(mt), permute(mb.x), permute(mb.y), permute(mb.z);
+  permute(strength_scale);
+  return true;
+}
+
 
 namespace {
 
@@ -48,17 +76,16 @@ namespace {
 // (c / 2) |M_t|. The same decisions up to rounding, with one division and no square root
 // instead of four divisions and two square roots (the batched law's failure loop was bound by
 // them). bond_one and the batched law share these, so they stay bit for bit alike.
-inline bool breaks_in_tension(double fn, double mb2, double area, double rb, double beta, double sigma_c) {
-  const double c = 4.0 * beta / rb;
-  const double u = sigma_c * area - fn;
+// sigma_area = sigma_c A, tau_area = tau_c A, c = 4 beta / R_b: per bond constants
+// (BondConstants), formed in bond_one as there.
+inline bool breaks_in_tension(double fn, double mb2, double sigma_area, double c) {
+  const double u = sigma_area - fn;
   return (u <= 0.0) | ((c * c) * mb2 >= u * u);  // | not ||: no branch, so the loop vectorises
 }
 
-inline bool breaks_in_shear(double fn, double fs2, double mt, double area, double rb, double beta, double tau_c,
-                            double tan_phi) {
-  const double c = 0.5 * (4.0 * beta / rb);  // the tension test's factor halved: one division
-  const double reduced = tau_c * area - fn * tan_phi;
-  const double limit = (0.0 < reduced ? reduced : 0.0) - c * std::abs(mt);
+inline bool breaks_in_shear(double fn, double fs2, double mt, double tau_area, double c, double tan_phi) {
+  const double reduced = tau_area - fn * tan_phi;
+  const double limit = (0.0 < reduced ? reduced : 0.0) - (0.5 * c) * std::abs(mt);  // the tension test's factor halved
   return (limit <= 0.0) | (fs2 >= limit * limit);
 }
 
@@ -90,9 +117,9 @@ bool World::bond_one(size_t k, Vec3& f_j, Vec3& t_i, Vec3& t_j) {
   const double spin = 0.5 * (p.angvel[i] + p.angvel[j]).dot(n) * dt;
 
   double& fn = b.fn[k];
-  Vec3& fs = b.fs[k];
+  Vec3 fs = b.fs[k];
   double& mt = b.mt[k];
-  Vec3& mb = b.mb[k];
+  Vec3 mb = b.mb[k];
   fn += pr.kn_pa_m * area * vn * dt;  // separating -> tension
   rotate_in_tangent_plane(fs, n, spin);
   fs -= pr.ks_pa_m * area * dt * vt;
@@ -101,17 +128,20 @@ bool World::bond_one(size_t k, Vec3& f_j, Vec3& t_i, Vec3& t_j) {
   mb -= pr.kn_pa_m * inertia * dt * w_bend;
 
   const double scale = b.strength_scale[k];
-  const bool tension = breaks_in_tension(fn, mb.squaredNorm(), area, rb, beta, pr.tensile_strength_pa * scale);
-  const bool shear = breaks_in_shear(fn, fs.squaredNorm(), mt, area, rb, beta, pr.shear_strength_pa * scale,
+  const double c_fail = 4.0 * beta / rb;
+  const bool tension = breaks_in_tension(fn, mb.squaredNorm(), (pr.tensile_strength_pa * scale) * area, c_fail);
+  const bool shear = breaks_in_shear(fn, fs.squaredNorm(), mt, (pr.shear_strength_pa * scale) * area, c_fail,
                                      b.mohr_coulomb ? pr.tan_friction : 0.0);
   if (tension || shear) {
     b.state[k] = tension ? kBondBrokenTension : kBondBrokenShear;
     fn = 0.0;
-    fs.setZero();
     mt = 0.0;
-    mb.setZero();
+    b.fs.set(k, Vec3::Zero());
+    b.mb.set(k, Vec3::Zero());
     return false;
   }
+  b.fs.set(k, fs);
+  b.mb.set(k, mb);
   f_j = -fn * n + fs;          // on j
   const Vec3 m = mt * n + mb;  // on j
   const Vec3 c = n.cross(f_j);  // arm_i x f_j = s_i c, arm_j x f_j = -s_j c
@@ -126,17 +156,20 @@ namespace {
 #define CONEDEM_BOND_LAW_CLONES __attribute__((noinline, target_clones("default", "avx2", "avx512f")))
 #endif
 
-// The Potyondy-Cundall law of World::bond_one on a batch: short branch-free loops over the
-// lanes that vectorise, every lane doing bond_one's IEEE operations in its order, so the
-// results are bit for bit those of one bond at a time (the tests compare the two).
+// The Potyondy-Cundall law of World::bond_one on a batch of consecutive bonds: short branch-free
+// loops over the lanes that vectorise, every lane doing bond_one's IEEE operations in its order,
+// so the results are bit for bit those of one bond at a time (the tests compare the two). The
+// stored forces and moments are read and written in place (v); lanes whose bond was broken
+// before (b.lawd 0) leave theirs as they are, and a bond that fails now is left zeroed. Returns
+// whether some bond failed (b.failed: 1 tension, 2 shear), for the caller to mark.
 //
 // kContact: the lanes also carry the linear contact of the bonded pair (World::bond_block), the
 // law of pair_law on the bond's normal, contact point, relative velocity and spin, which are the
 // contact's too (the arms r - overlap / 2 are the bond's r + gap / 2); the contact force joins the
-// bond's before the torques. Lanes whose bond is broken (lawd 0) or fails now carry the contact
-// alone; lanes whose pair does not touch carry no contact and leave it no shear force.
+// bond's before the torques. Lanes whose bond is broken or fails now carry the contact alone;
+// lanes whose pair does not touch carry no contact and leave it no shear force.
 template <bool kContact, bool kNormalDash, bool kShearDash>
-CONEDEM_BOND_LAW_CLONES void bond_law(BondBatch& b, int m, double dt, double beta) {
+CONEDEM_BOND_LAW_CLONES bool bond_law(BondBatch& b, const BondLanes& v, int m, double dt) {
   // The unit normal in a loop of its own, as in pair_law: its square root and divisions are one
   // chain per bond, and a short loop keeps more bonds' chains in flight (on AVX2, penetrate
   // 1.013 x; docs/benchmarks.md, "Whole-row loads").
@@ -154,8 +187,9 @@ CONEDEM_BOND_LAW_CLONES void bond_law(BondBatch& b, int m, double dt, double bet
   for (int q = 0; q < m; ++q) {
     const double dist = b.dist[q];
     const double nx = b.dx[q], ny = b.dy[q], nz = b.dz[q];
-    const double gap = (dist - b.ri[q]) - b.rj[q];
-    const double si = b.ri[q] + 0.5 * gap, sj = b.rj[q] + 0.5 * gap;
+    const double ri = v.ri[q], rj = v.rj[q];
+    const double gap = (dist - ri) - rj;
+    const double si = ri + 0.5 * gap, sj = rj + 0.5 * gap;
     b.si[q] = si;
     b.sj[q] = sj;
     const double wix = b.wix[q], wiy = b.wiy[q], wiz = b.wiz[q];
@@ -174,15 +208,10 @@ CONEDEM_BOND_LAW_CLONES void bond_law(BondBatch& b, int m, double dt, double bet
     b.wbx[q] = wb.x;
     b.wby[q] = wb.y;
     b.wbz[q] = wb.z;
-    const double rb = b.rb[q];
-    const double area = M_PI * rb * rb;
-    b.area[q] = area;
-    b.inertia[q] = 0.25 * M_PI * rb * rb * rb * rb;
-    b.polar[q] = 0.5 * M_PI * rb * rb * rb * rb;
     b.spin[q] = 0.5 * lane_dot({wix + wjx, wiy + wjy, wiz + wjz}, n) * dt;
-    b.fn[q] = b.fn[q] + b.kn[q] * area * vn * dt;
+    b.fn[q] = v.fn[q] + v.kn_area[q] * vn * dt;
     if constexpr (kContact) {
-      const double overlap = (b.ri[q] + b.rj[q]) - dist;
+      const double overlap = (ri + rj) - dist;
       double fn_c = b.ckn[q] * overlap;
       if constexpr (kNormalDash) fn_c -= b.ccn[q] * vn;
       b.cov[q] = overlap;
@@ -193,14 +222,14 @@ CONEDEM_BOND_LAW_CLONES void bond_law(BondBatch& b, int m, double dt, double bet
 #pragma omp simd
   for (int q = 0; q < m; ++q) {
     const Lane3 n{b.dx[q], b.dy[q], b.dz[q]};
-    const Lane3 fs = lane_turned_in_tangent_plane({b.fsx[q], b.fsy[q], b.fsz[q]}, n, b.spin[q]);
-    const double cs = b.ks[q] * b.area[q] * dt;
+    const Lane3 fs = lane_turned_in_tangent_plane({v.fsx[q], v.fsy[q], v.fsz[q]}, n, b.spin[q]);
+    const double cs = v.ks_area[q] * dt;
     b.fsx[q] = fs.x - cs * b.vtx[q];
     b.fsy[q] = fs.y - cs * b.vty[q];
     b.fsz[q] = fs.z - cs * b.vtz[q];
-    b.mt[q] = b.mt[q] - b.ks[q] * b.polar[q] * b.wtw[q] * dt;
-    const Lane3 mb = lane_turned_in_tangent_plane({b.mbx[q], b.mby[q], b.mbz[q]}, n, b.spin[q]);
-    const double cb = b.kn[q] * b.inertia[q] * dt;
+    b.mt[q] = v.mt[q] - v.ks_polar[q] * b.wtw[q] * dt;
+    const Lane3 mb = lane_turned_in_tangent_plane({v.mbx[q], v.mby[q], v.mbz[q]}, n, b.spin[q]);
+    const double cb = v.kn_inertia[q] * dt;
     b.mbx[q] = mb.x - cb * b.wbx[q];
     b.mby[q] = mb.y - cb * b.wby[q];
     b.mbz[q] = mb.z - cb * b.wbz[q];
@@ -222,7 +251,7 @@ CONEDEM_BOND_LAW_CLONES void bond_law(BondBatch& b, int m, double dt, double bet
           {g.x - ksdt * vt.x, g.y - ksdt * vt.y, g.z - ksdt * vt.z}, n, b.cfn[q], b.cmu[q], vt, kShearDash ? b.ccs[q] : 0.0);
       const double gx = c.shear.x, gy = c.shear.y, gz = c.shear.z;
       const double fx = c.force.x, fy = c.force.y, fz = c.force.z;
-      const bool touching = b.chas[q] != 0.0 && b.cov[q] > 0.0;
+      const bool touching = v.chas[q] != 0.0 && b.cov[q] > 0.0;
       b.csx[q] = touching ? gx : 0.0;
       b.csy[q] = touching ? gy : 0.0;
       b.csz[q] = touching ? gz : 0.0;
@@ -235,16 +264,19 @@ CONEDEM_BOND_LAW_CLONES void bond_law(BondBatch& b, int m, double dt, double bet
   // The failure test (tan_phi is zero unless the shear strength is Mohr-Coulomb, so the loop has
   // no branch on the law). A plain loop, not a lambda: an outlined lambda is compiled for the
   // baseline target, not for the clone that calls it, and this loop is the law's costliest.
-#pragma omp simd
+  double worst = 0.0;
+#pragma omp simd reduction(max : worst)
   for (int q = 0; q < m; ++q) {
     const double fsx = b.fsx[q], fsy = b.fsy[q], fsz = b.fsz[q];
     const double mbx = b.mbx[q], mby = b.mby[q], mbz = b.mbz[q];
     const double mb2 = (mbx * mbx + mby * mby) + mbz * mbz;
     const double fs2 = (fsx * fsx + fsy * fsy) + fsz * fsz;
-    const bool tension = breaks_in_tension(b.fn[q], mb2, b.area[q], b.rb[q], beta, b.sigma_c[q]);
-    const bool shear =
-        breaks_in_shear(b.fn[q], fs2, b.mt[q], b.area[q], b.rb[q], beta, b.tau_c[q], b.tan_phi[q]);
-    b.failed[q] = tension ? 1.0 : (shear ? 2.0 : 0.0);
+    const double fn = b.fn[q], c = v.fail_c[q];
+    const bool tension = breaks_in_tension(fn, mb2, v.sigma_area[q], c);
+    const bool shear = breaks_in_shear(fn, fs2, b.mt[q], v.tau_area[q], c, v.tan_phi[q]);
+    const double failed = b.lawd[q] == 0.0 ? 0.0 : (tension ? 1.0 : (shear ? 2.0 : 0.0));
+    b.failed[q] = failed;
+    worst = failed > worst ? failed : worst;
   }
 #pragma omp simd
   for (int q = 0; q < m; ++q) {
@@ -274,113 +306,126 @@ CONEDEM_BOND_LAW_CLONES void bond_law(BondBatch& b, int m, double dt, double bet
     b.out[7][q] = msj * c.y + my;
     b.out[8][q] = msj * c.z + mz;
   }
+  // The new forces and moments back in place: kept where the bond holds, zero where it fails now,
+  // untouched where it was broken before.
+#pragma omp simd
+  for (int q = 0; q < m; ++q) {
+    const bool on = b.lawd[q] != 0.0, holds = b.failed[q] == 0.0;
+    v.fn[q] = on ? (holds ? b.fn[q] : 0.0) : v.fn[q];
+    v.fsx[q] = on ? (holds ? b.fsx[q] : 0.0) : v.fsx[q];
+    v.fsy[q] = on ? (holds ? b.fsy[q] : 0.0) : v.fsy[q];
+    v.fsz[q] = on ? (holds ? b.fsz[q] : 0.0) : v.fsz[q];
+    v.mt[q] = on ? (holds ? b.mt[q] : 0.0) : v.mt[q];
+    v.mbx[q] = on ? (holds ? b.mbx[q] : 0.0) : v.mbx[q];
+    v.mby[q] = on ? (holds ? b.mby[q] : 0.0) : v.mby[q];
+    v.mbz[q] = on ? (holds ? b.mbz[q] : 0.0) : v.mbz[q];
+  }
+  return worst > 0.0;
+}
+
+// Lanes [0, m) of the batch as bonds [s, s + m): the two particles' kinematics by transposing
+// gathers (solver/gather.hpp; the pass is bound by its count of memory operations), and which
+// bonds are intact. `top`: no particle index of these bonds exceeds it.
+inline void gather_bonds(BondBatch& b, int m, const BondList& bl, size_t s, const ParticleStore& p, int32_t top) {
+  const int32_t* const pi = bl.i.data() + s;
+  const int32_t* const pj = bl.j.data() + s;
+  const RowLoads particle_rows = row_loads(top, p.size());
+  gather_rows3_diff(p.pos.data()->data(), pi, pj, m, b.dx, b.dy, b.dz, particle_rows);
+  gather_rows3_diff(p.vel.data()->data(), pi, pj, m, b.dvx, b.dvy, b.dvz, particle_rows);
+  gather_rows3(p.angvel.data()->data(), pi, m, b.wix, b.wiy, b.wiz, particle_rows);
+  gather_rows3(p.angvel.data()->data(), pj, m, b.wjx, b.wjy, b.wjz, particle_rows);
+  const uint8_t* const state = bl.state.data() + s;
+  for (int q = 0; q < m; ++q) b.lawd[q] = state[q] == kBondIntact ? 1.0 : 0.0;
+}
+
+// The bonds among [s, s + m) that failed in this batch, marked broken (bond_law zeroed them).
+void mark_failures(const BondBatch& b, int m, BondList& bl, size_t s) {
+  for (int q = 0; q < m; ++q)
+    if (b.failed[q] != 0.0) bl.state[s + q] = b.failed[q] == 1.0 ? kBondBrokenTension : kBondBrokenShear;
 }
 
 }  // namespace
 
-namespace {
-
-// Lanes [0, m) of the batch from their bonds (b.bond): the two particles' kinematics, the bonds'
-// properties and their stored forces and moments. One loop per source array, the Vec3 arrays by
-// transposing gathers (solver/gather.hpp): the pass is bound by its count of memory operations.
-inline void gather_bonds(BondBatch& b, int m, const BondList& bl, const ParticleStore& p) {
-  const Vec3* const pos = p.pos.data();
-  const Vec3* const vel = p.vel.data();
-  const Vec3* const angvel = p.angvel.data();
-  const double* const radius = p.radius.data();
-  int32_t top_p = 0, top_b = 0;  // the largest indices, for the gathers' row loads
-  for (int q = 0; q < m; ++q) {
-    const int32_t k = b.bond[q], i = bl.i[k], j = bl.j[k];
-    b.pi[q] = i;
-    b.pj[q] = j;
-    top_p = std::max(top_p, std::max(i, j));
-    top_b = std::max(top_b, k);
-  }
-  const RowLoads particle_rows = row_loads(top_p, p.size());
-  gather_rows3_diff(pos->data(), b.pi, b.pj, m, b.dx, b.dy, b.dz, particle_rows);
-  for (int q = 0; q < m; ++q) {
-    b.ri[q] = radius[b.pi[q]];
-    b.rj[q] = radius[b.pj[q]];
-  }
-  gather_rows3_diff(vel->data(), b.pi, b.pj, m, b.dvx, b.dvy, b.dvz, particle_rows);
-  gather_rows3(angvel->data(), b.pi, m, b.wix, b.wiy, b.wiz, particle_rows);
-  gather_rows3(angvel->data(), b.pj, m, b.wjx, b.wjy, b.wjz, particle_rows);
-  for (int q = 0; q < m; ++q) {
-    const size_t k = static_cast<size_t>(b.bond[q]);
-    b.rb[q] = bl.radius[k];
+void BondConstants::compute(const BondList& bl, const double* particle_radius) {
+  const size_t nb = bl.size();
+  for (auto* a : {&ri, &rj, &kn_area, &ks_area, &kn_inertia, &ks_polar, &sigma_area, &tau_area, &tan_phi, &fail_c})
+    a->resize(nb);
+  const double beta = bl.moment_factor;
+  for (size_t k = 0; k < nb; ++k) {
     const BondLayerProps& pr = bl.props[bl.layer[k]];
-    const double scale = bl.strength_scale[k];
-    b.kn[q] = pr.kn_pa_m;
-    b.ks[q] = pr.ks_pa_m;
-    b.sigma_c[q] = pr.tensile_strength_pa * scale;
-    b.tau_c[q] = pr.shear_strength_pa * scale;
-    b.tan_phi[q] = bl.mohr_coulomb ? pr.tan_friction : 0.0;
-    b.fn[q] = bl.fn[k];
-    b.mt[q] = bl.mt[k];
+    const double rb = bl.radius[k], scale = bl.strength_scale[k];
+    // bond_one's expressions, so that the products round as there.
+    const double area = bond_area(rb), inertia = bond_inertia(rb), polar = bond_polar(rb);
+    ri[k] = particle_radius[bl.i[k]];
+    rj[k] = particle_radius[bl.j[k]];
+    kn_area[k] = pr.kn_pa_m * area;
+    ks_area[k] = pr.ks_pa_m * area;
+    kn_inertia[k] = pr.kn_pa_m * inertia;
+    ks_polar[k] = pr.ks_pa_m * polar;
+    sigma_area[k] = (pr.tensile_strength_pa * scale) * area;
+    tau_area[k] = (pr.shear_strength_pa * scale) * area;
+    tan_phi[k] = bl.mohr_coulomb ? pr.tan_friction : 0.0;
+    fail_c[k] = 4.0 * beta / rb;
   }
-  gather_rows3(bl.fs.data()->data(), b.bond, m, b.fsx, b.fsy, b.fsz, row_loads(top_b, bl.fs.size()));
-  gather_rows3(bl.mb.data()->data(), b.bond, m, b.mbx, b.mby, b.mbz, row_loads(top_b, bl.mb.size()));
+  props = bl.props;
+  moment_factor = bl.moment_factor;
+  mohr_coulomb = bl.mohr_coulomb;
 }
 
-// The law's outcome for lane q back into bond k: broken for good, or its new forces and moments.
-// True when the bond holds (its loads on the particles are then in b.out). Forced inline: GCC
-// had kept it a call per bond lane (penetrate 1.01 x inlined, docs/benchmarks.md).
-__attribute__((always_inline)) inline bool commit_bond(const BondBatch& b, int q, BondList& bl, size_t k) {
-  if (b.failed[q] != 0.0) {
-    bl.state[k] = b.failed[q] == 1.0 ? kBondBrokenTension : kBondBrokenShear;
-    bl.fn[k] = 0.0;
-    bl.fs[k].setZero();
-    bl.mt[k] = 0.0;
-    bl.mb[k].setZero();
-    return false;
+bool BondConstants::stale(const BondList& bl) const {
+  if (ri.size() != bl.size() || moment_factor != bl.moment_factor || mohr_coulomb != bl.mohr_coulomb ||
+      props.size() != bl.props.size())
+    return true;
+  for (size_t l = 0; l < props.size(); ++l) {
+    const BondLayerProps &a = props[l], &c = bl.props[l];
+    if (a.kn_pa_m != c.kn_pa_m || a.ks_pa_m != c.ks_pa_m || a.tensile_strength_pa != c.tensile_strength_pa ||
+        a.shear_strength_pa != c.shear_strength_pa || a.tan_friction != c.tan_friction)
+      return true;
   }
-  bl.fn[k] = b.fn[q];
-  bl.fs[k] = Vec3(b.fsx[q], b.fsy[q], b.fsz[q]);
-  bl.mt[k] = b.mt[q];
-  bl.mb[k] = Vec3(b.mbx[q], b.mby[q], b.mbz[q]);
-  return true;
+  return false;
 }
 
-// The bond law on the intact bonds among bond_at(q), q in [q0, q1), in batches; then
-// loads(b, q) for every lane q whose bond holds (a breaking bond is marked and zeroed).
-template <class BondAt, class Loads>
-void run_bond_batches(World& w, BondBatch& b, size_t q0, size_t q1, BondAt bond_at, Loads loads) {
-  BondList& bl = w.bonds;
-  auto run = [&](int m) {
-    gather_bonds(b, m, bl, w.p);
-    bond_law<false, false, false>(b, m, w.dt_s, bl.moment_factor);
-    for (int q = 0; q < m; ++q)
-      if (commit_bond(b, q, bl, static_cast<size_t>(b.bond[q]))) loads(q);
-  };
-  int m = 0;
-  for (size_t q = q0; q < q1; ++q) {
-    const int32_t k = bond_at(q);
-    b.bond[m] = k;
-    m += bl.state[k] == kBondIntact;
-    if (m == BondBatch::kSize) {
-      run(m);
-      m = 0;
-    }
-  }
-  if (m > 0) run(m);
-}
-
-}  // namespace
+BondLanes::BondLanes(const BondConstants& c, BondList& bl, size_t s)
+    : ri(c.ri.data() + s),
+      rj(c.rj.data() + s),
+      kn_area(c.kn_area.data() + s),
+      ks_area(c.ks_area.data() + s),
+      kn_inertia(c.kn_inertia.data() + s),
+      ks_polar(c.ks_polar.data() + s),
+      sigma_area(c.sigma_area.data() + s),
+      tau_area(c.tau_area.data() + s),
+      tan_phi(c.tan_phi.data() + s),
+      fail_c(c.fail_c.data() + s),
+      fn(bl.fn.data() + s),
+      fsx(bl.fs.x.data() + s),
+      fsy(bl.fs.y.data() + s),
+      fsz(bl.fs.z.data() + s),
+      mt(bl.mt.data() + s),
+      mbx(bl.mb.x.data() + s),
+      mby(bl.mb.y.data() + s),
+      mbz(bl.mb.z.data() + s) {}
 
 void World::bond_range(size_t k0, size_t k1, double* const out) {
   BondBatch b;
-  run_bond_batches(
-      *this, b, k0, k1, [](size_t k) { return static_cast<int32_t>(k); },
-      [&](int q) {
-        double* o = out + 9 * static_cast<size_t>(b.bond[q]);
-        for (int c = 0; c < 9; ++c) o[c] = b.out[c][q];
-      });
+  BondConstants constants;
+  constants.compute(bonds, p.radius.data());
+  const int32_t top = static_cast<int32_t>(p.size()) - 1;
+  for (size_t s = k0; s < k1; s += BondBatch::kSize) {
+    const int m = static_cast<int>(std::min<size_t>(BondBatch::kSize, k1 - s));
+    gather_bonds(b, m, bonds, s, p, top);
+    if (bond_law<false, false, false>(b, BondLanes(constants, bonds, s), m, dt_s)) mark_failures(b, m, bonds, s);
+    for (int q = 0; q < m; ++q) {
+      if (b.lawd[q] == 0.0 || b.failed[q] != 0.0) continue;
+      double* o = out + 9 * (s + q);
+      for (int c = 0; c < 9; ++c) o[c] = b.out[c][q];
+    }
+  }
 }
 
 template <bool kNormalDash, bool kShearDash>
-void World::bond_block(int t, int32_t i0, int32_t i1) {
-  const int32_t q0 = bb_first_[i0], q1 = bb_first_[i1];
-  if (q0 == q1) return;
+void World::bond_block(int t, int32_t i0, int32_t i1, int32_t top) {
+  const int32_t k0 = bb_first_[i0], k1 = bb_first_[i1];
+  if (k0 == k1) return;
   PartitionScratch& sc = scratch_[t];
   BondBatch& b = sc.bond_batch[0];
   Vec3* const force = p.force.data();
@@ -389,37 +434,47 @@ void World::bond_block(int t, int32_t i0, int32_t i1) {
   uint8_t* const flag = c_flag_.data();
   const ForceSink sink{force, torque, sc.spill.data(), parts_[t].end};
   const bool fused = routed_;
-  auto run = [&](const int m) {
-    gather_bonds(b, m, bonds, p);
+  // A lane per bond of the block, consecutive in the list: intact bonds take the bond law, and
+  // with fused contacts the bonded pair's contact goes on in its bond's lane, broken or not.
+  for (int32_t s = k0; s < k1; s += BondBatch::kSize) {
+    const int m = std::min<int32_t>(BondBatch::kSize, k1 - s);
+    gather_bonds(b, m, bonds, static_cast<size_t>(s), p, top);
+    BondLanes lanes(bond_constants_, bonds, static_cast<size_t>(s));
+    bool failures;
     if (fused) {
-      // The bonded pairs' contacts in the same lanes: their stored shear forces and properties.
-      int32_t top_c = 0;
-      for (int q = 0; q < m; ++q) top_c = std::max(top_c, b.cidx[q]);
-      gather_rows3(shear->data(), b.cidx, m, b.csx, b.csy, b.csz, row_loads(top_c, contacts.shear.size()));
-      contact_props<kNormalDash, kShearDash>(b.pi, b.pj, m, b.ckn, b.cks, b.cmu, b.ccn, b.ccs);
-      bond_law<true, kNormalDash, kShearDash>(b, m, dt_s, bonds.moment_factor);
+      // The bonded pairs' contacts in the same lanes: their stored shear forces and properties
+      // (a pair that is not a candidate gathers contact 0 and is not used).
+      const int32_t* const cidx = bond_cidx_.data() + s;
+      lanes.chas = bond_chas_.data() + s;
+      gather_rows3(shear->data(), cidx, m, b.csx, b.csy, b.csz, row_loads(bond_cidx_top_, contacts.shear.size()));
+      contact_props<kNormalDash, kShearDash>(bonds.i.data() + s, bonds.j.data() + s, m, b.ckn, b.cks, b.cmu, b.ccn,
+                                             b.ccs);
+      failures = bond_law<true, kNormalDash, kShearDash>(b, lanes, m, dt_s);
       // Branch-free (about one bonded pair in five does not touch, at random): every lane with a
       // pair writes its shear force back (zero where it does not touch) and its flag; a lane
       // without one writes into a dummy.
       double dummy[3];
       uint8_t dummy_flag;
       for (int q = 0; q < m; ++q) {
-        const bool has_pair = b.chas[q] != 0.0;
-        double* const sh = has_pair ? shear[b.cidx[q]].data() : dummy;
-        uint8_t* const fl = has_pair ? flag + b.cidx[q] : &dummy_flag;
+        const bool has_pair = lanes.chas[q] != 0.0;
+        double* const sh = has_pair ? shear[cidx[q]].data() : dummy;
+        uint8_t* const fl = has_pair ? flag + cidx[q] : &dummy_flag;
         sh[0] = b.csx[q], sh[1] = b.csy[q], sh[2] = b.csz[q];
         *fl = static_cast<uint8_t>(b.ctouch[q] != 0.0);
       }
     } else {
-      bond_law<false, false, false>(b, m, dt_s, bonds.moment_factor);
+      failures = bond_law<false, false, false>(b, lanes, m, dt_s);
     }
+    if (failures) mark_failures(b, m, bonds, static_cast<size_t>(s));
+    const int32_t* const pi = bonds.i.data() + s;
+    const int32_t* const pj = bonds.j.data() + s;
     for (int q = 0; q < m; ++q) {
       // i is owned by this partition (the block's particle); j may lie beyond it. The lane's
       // loads are the bond's and its pair's contact together (the law summed them). Scalars,
       // not Vec3 temporaries (see ForceSink::add).
-      const bool holds = b.lawd[q] != 0.0 && commit_bond(b, q, bonds, static_cast<size_t>(b.bond[q]));
+      const bool holds = b.lawd[q] != 0.0 && b.failed[q] == 0.0;
       if (!holds && !(fused && b.ctouch[q] != 0.0)) continue;
-      const int32_t i = b.pi[q], j = b.pj[q];
+      const int32_t i = pi[q], j = pj[q];
       const double fx = b.out[0][q], fy = b.out[1][q], fz = b.out[2][q];
       double* const fi = force[i].data();
       double* const ti = torque[i].data();
@@ -428,31 +483,12 @@ void World::bond_block(int t, int32_t i0, int32_t i1) {
       ti[0] = t0 + b.out[3][q], ti[1] = t1 + b.out[4][q], ti[2] = t2 + b.out[5][q];
       sink.add(j, fx, fy, fz, b.out[6][q], b.out[7][q], b.out[8][q]);
     }
-  };
-  // A lane per intact bond, and with fused contacts per broken bond whose pair is a candidate
-  // (its contact goes on in the bond's lane, without the bond law).
-  const int32_t* const route = bond_contact_.data();
-  int m = 0;
-  for (int32_t q = q0; q < q1; ++q) {
-    const int32_t kb = bond_by_i_[q];
-    const bool intact = bonds.state[kb] == kBondIntact;
-    const int32_t kc = fused ? route[q] : -1;
-    b.bond[m] = kb;
-    b.lawd[m] = intact ? 1.0 : 0.0;
-    b.cidx[m] = kc < 0 ? 0 : kc;
-    b.chas[m] = kc < 0 ? 0.0 : 1.0;
-    m += intact || kc >= 0;
-    if (m == BondBatch::kSize) {
-      run(m);
-      m = 0;
-    }
   }
-  if (m > 0) run(m);
 }
 
-template void World::bond_block<false, false>(int, int32_t, int32_t);
-template void World::bond_block<false, true>(int, int32_t, int32_t);
-template void World::bond_block<true, false>(int, int32_t, int32_t);
-template void World::bond_block<true, true>(int, int32_t, int32_t);
+template void World::bond_block<false, false>(int, int32_t, int32_t, int32_t);
+template void World::bond_block<false, true>(int, int32_t, int32_t, int32_t);
+template void World::bond_block<true, false>(int, int32_t, int32_t, int32_t);
+template void World::bond_block<true, true>(int, int32_t, int32_t, int32_t);
 
 }  // namespace conedem

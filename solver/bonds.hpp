@@ -24,15 +24,32 @@ struct BondCounts {
   size_t intact = 0, broken_tension = 0, broken_shear = 0;
 };
 
+// A Vec3 per bond stored as three coordinate arrays, so that the batched law reads and writes
+// them in place, four bonds to a vector register, without transposing (the bonds are kept in the
+// order of the force sweep, solver/world.hpp). Reads by index give a Vec3; writes go through set.
+struct Vec3Columns {
+  std::vector<double> x, y, z;
+  size_t size() const { return x.size(); }
+  Vec3 operator[](size_t k) const { return Vec3(x[k], y[k], z[k]); }
+  void set(size_t k, const Vec3& v) { x[k] = v.x(), y[k] = v.y(), z[k] = v.z(); }
+  void push_back(const Vec3& v) { x.push_back(v.x()), y.push_back(v.y()), z.push_back(v.z()); }
+  // Interleaved rows, as checkpoints and the state hash store them.
+  std::vector<Vec3> rows() const;
+  void assign_rows(const std::vector<Vec3>& rows);
+};
+
+// The World keeps its bonds in the order of their first particle (i < j), the order in which its
+// force sweep runs them: it reorders them (sort_by_first) when it plans after bonds were added
+// or particles renumbered, so a bond's index holds only while neither happens.
 struct BondList {
   std::vector<int32_t> i, j;
   std::vector<uint8_t> layer;   // index into props
   std::vector<uint8_t> state;   // BondState
   std::vector<double> radius;   // bond radius Rb (m)
   std::vector<double> fn;       // normal force (N), tension positive
-  std::vector<Vec3> fs;         // shear force on j (N), in the bond plane
+  Vec3Columns fs;               // shear force on j (N), in the bond plane
   std::vector<double> mt;       // twisting moment on j about the normal (N m)
-  std::vector<Vec3> mb;         // bending moment on j (N m), in the bond plane
+  Vec3Columns mb;               // bending moment on j (N m), in the bond plane
   // Multiplies the layer's tensile and shear strength for this bond (1 by default): depth
   // effects such as a compacted layer or a strength gradient (solver/effects.hpp).
   std::vector<double> strength_scale;
@@ -41,40 +58,73 @@ struct BondList {
   bool mohr_coulomb = false;    // shear strength = c - sigma tan(phi) instead of constant
 
   size_t size() const { return i.size(); }
+  // Reorders the bonds by their first particle, keeping the order of those with the same one
+  // (the force sweep's order). Returns false when they were in that order already.
+  bool sort_by_first();
   void add(int32_t a, int32_t b, uint8_t layer_index, double bond_radius, double strength_factor = 1.0);
   BondCounts counts() const;
   void clear();
 };
 
-// Operands of the bond law for a batch of intact bonds, structure of arrays (internal to the
-// World's force sweep and World::bond_range).
+// Per-bond constants of the batched law, in bond order: the particles' radii and the products of
+// stiffness, strength and section that bond_one forms from the layer's properties at every step
+// (the same operations in the same order, so the batched law stays bit for bit bond_one's).
+// The World derives them when it plans its lists and again when the layers' properties, the
+// moment factor or the strength model change; edit particle radii, bond radii or strength scales
+// before stepping (or call World::invalidate()).
+struct BondConstants {
+  std::vector<double> ri, rj;                   // particle radii (m)
+  std::vector<double> kn_area, ks_area;         // k_n A, k_s A (N/m)
+  std::vector<double> kn_inertia, ks_polar;     // k_n I, k_s J (N m)
+  std::vector<double> sigma_area, tau_area;     // sigma_c A, tau_c A (N), the strength scale included
+  std::vector<double> tan_phi;                  // tan(friction angle), zero unless Mohr-Coulomb
+  std::vector<double> fail_c;                   // 4 beta / R_b (1/m): the moments' weight in the failure tests
+  // The layers' properties, moment factor and strength model they were derived from.
+  std::vector<BondLayerProps> props;
+  double moment_factor = 0.0;
+  bool mohr_coulomb = false;
+
+  void compute(const BondList& bl, const double* particle_radius);
+  // Whether the bond list's layers, moment factor or strength model differ from those used.
+  bool stale(const BondList& bl) const;
+};
+
+// The lanes [0, m) of a batch as bonds [s, s + m) of the list: pointers into the constants and,
+// read and written in place, the stored forces and moments.
+struct BondLanes {
+  const double *ri, *rj, *kn_area, *ks_area, *kn_inertia, *ks_polar, *sigma_area, *tau_area, *tan_phi, *fail_c;
+  double *fn, *fsx, *fsy, *fsz, *mt, *mbx, *mby, *mbz;
+  const double* chas = nullptr;  // fused contacts: 1 where the bonded pair is a candidate
+  BondLanes(const BondConstants& c, BondList& bl, size_t s);
+};
+
+// Operands and intermediates of the bond law for a batch of consecutive bonds, structure of
+// arrays (internal to the World's force sweep and World::bond_range).
 struct BondBatch {
   static constexpr int kSize = 64;
-  alignas(64) double dx[kSize], dy[kSize], dz[kSize], ri[kSize], rj[kSize], rb[kSize];
+  alignas(64) double dx[kSize], dy[kSize], dz[kSize];
   alignas(64) double dvx[kSize], dvy[kSize], dvz[kSize];  // v_j - v_i
   alignas(64) double wix[kSize], wiy[kSize], wiz[kSize], wjx[kSize], wjy[kSize], wjz[kSize];
-  alignas(64) double kn[kSize], ks[kSize], sigma_c[kSize], tau_c[kSize], tan_phi[kSize];
-  // in and out: the bond's stored forces and moments
+  // the bond's new forces and moments, before the failure test
   alignas(64) double fn[kSize], fsx[kSize], fsy[kSize], fsz[kSize], mt[kSize], mbx[kSize], mby[kSize], mbz[kSize];
   // intermediate
   alignas(64) double si[kSize], sj[kSize];  // the arms' lengths: arm_i = si n, arm_j = -sj n
-  alignas(64) double dist[kSize], area[kSize], inertia[kSize], polar[kSize], spin[kSize];
+  alignas(64) double dist[kSize], spin[kSize];
   alignas(64) double vtx[kSize], vty[kSize], vtz[kSize], wtw[kSize], wbx[kSize], wby[kSize], wbz[kSize];
   // out: force on j, torques on i and j, and the failure (0 intact, 1 tension, 2 shear; a double
   // so that the failure test vectorises with the stresses it compares)
   alignas(64) double out[9][kSize];
   alignas(64) double failed[kSize];
-  int32_t bond[kSize], pi[kSize], pj[kSize];  // the lane's bond and its two particles
-  // The force sweep's lanes also carry the linear contact of the bonded pair: its index in the
-  // contact list (0 where the pair is not a candidate, so that the gather stays in bounds), the
-  // contact's properties, stored shear force (in and out) and intermediates. chas, lawd, ctouch:
-  // 1 where the lane has a candidate pair, where the bond was intact when the lane was filled (the
-  // bond law applies), where the pair touches.
-  int32_t cidx[kSize];
+  // 1 where the bond was intact when the batch began (the bond law applies; else the lane carries
+  // at most the pair's contact, or nothing).
+  alignas(64) double lawd[kSize];
+  // The force sweep's lanes also carry the linear contact of the bonded pair (BondLanes::chas): the
+  // contact's properties, stored shear force (in and out) and intermediates; ctouch: 1 where the
+  // pair touches.
   alignas(64) double ckn[kSize], cks[kSize], cmu[kSize], ccn[kSize], ccs[kSize];
   alignas(64) double csx[kSize], csy[kSize], csz[kSize];
   alignas(64) double cov[kSize], cfn[kSize], cfx[kSize], cfy[kSize], cfz[kSize];
-  alignas(64) double chas[kSize], lawd[kSize], ctouch[kSize];
+  alignas(64) double ctouch[kSize];
 };
 
 inline double bond_area(double rb) { return M_PI * rb * rb; }

@@ -579,29 +579,33 @@ void World::plan_lists() {
   for (int32_t i = 0; i < n; ++i) c_first_[i + 1] += c_first_[i];
   c_flag_.resize(nc);
   for (size_t k = 0; k < nc; ++k) c_flag_[k] = !contacts.shear[k].isZero(0.0);
-  // Bonds by their first particle, in bond order: the sweep runs them with that particle's block.
+  // Bonds by their first particle, kept in that order (stable), so that the sweep runs each
+  // block's bonds as one run of the list and the law reads their stored forces in place.
+  bonds.sort_by_first();
   bb_first_.assign(static_cast<size_t>(n) + 1, 0);
   for (size_t k = 0; k < nb; ++k) ++bb_first_[bonds.i[k] + 1];
   for (int32_t i = 0; i < n; ++i) bb_first_[i + 1] += bb_first_[i];
-  bond_by_i_.resize(nb);
-  fill_.assign(bb_first_.begin(), bb_first_.end() - 1);
-  for (size_t k = 0; k < nb; ++k) bond_by_i_[fill_[bonds.i[k]]++] = static_cast<int32_t>(k);
   planned_bonds_ = nb;
+  bond_constants_.compute(bonds, p.radius.data());
   // Fused bonded contacts: each bond's pair found among i's candidates (a short run), one bond
   // per pair; the touch test then skips those pairs.
   planned_fuse_ = fuse_bonded_contacts;
   routed_ = false;
-  bond_contact_.assign(nb, -1);
+  bond_cidx_.assign(nb, 0);
+  bond_chas_.assign(nb, 0.0);
+  bond_cidx_top_ = 0;
   if (fuse_bonded_contacts && !extras_ && nb > 0) {
     routed_pair_.assign(nc, 0);
-    for (size_t q = 0; q < nb; ++q) {
-      const int32_t b = bond_by_i_[q], a = bonds.i[b], c = bonds.j[b];
+    for (size_t b = 0; b < nb; ++b) {
+      const int32_t a = bonds.i[b], c = bonds.j[b];
       if (a >= c) continue;
       for (int32_t k = c_first_[a]; k < c_first_[a + 1]; ++k)
         if (contacts.j[k] == c) {
           if (!routed_pair_[k]) {
             routed_pair_[k] = 1;
-            bond_contact_[q] = k;
+            bond_cidx_[b] = k;
+            bond_chas_[b] = 1.0;
+            bond_cidx_top_ = std::max(bond_cidx_top_, k);
             routed_ = true;
           }
           break;
@@ -698,7 +702,7 @@ void World::plan(bool structure) {
       int32_t hi = i1 - 1;
       for (int32_t i = i0; i < i1; ++i) {
         if (c_first_[i + 1] > c_first_[i]) hi = std::max(hi, contacts.j[c_first_[i + 1] - 1]);
-        for (int32_t q = bb_first_[i]; q < bb_first_[i + 1]; ++q) hi = std::max(hi, bonds.j[bond_by_i_[q]]);
+        for (int32_t q = bb_first_[i]; q < bb_first_[i + 1]; ++q) hi = std::max(hi, bonds.j[q]);
       }
       block_hi.push_back(hi);
       pl.hi = std::max(pl.hi, hi);
@@ -1011,7 +1015,7 @@ void World::sweep_partition(int t) {
       else touch_test(std::false_type{}, std::false_type{});
     }
     // The block's bonds, while its particles and their neighbours are in cache.
-    bond_block<kNormalDash, kShearDash>(t, i0, i1);
+    bond_block<kNormalDash, kShearDash>(t, i0, i1, lim);
 
     // Walls touching the block's particles (always owned).
     for (; wp < pl.wall_end && wall_contacts.particle[wp] < i1; ++wp) {
@@ -1396,6 +1400,7 @@ void World::step() {
                                c_first_.size() != p.size() + 1 || scratch_.empty() ||
                                scratch_[0].wall_force.size() != walls.size();
   if (structure_stale || !bounds_valid_) plan(structure_stale);
+  if (bond_constants_.stale(bonds)) bond_constants_.compute(bonds, p.radius.data());
   const bool timed = choose_touch_test();
   touch_branch_steps_ += touch_branch_;
   if (timed) {
@@ -1608,9 +1613,9 @@ void World::remove_particles(const std::vector<uint8_t>& flag) {
     const size_t q = nb.size() - 1;
     nb.state[q] = bonds.state[k];
     nb.fn[q] = bonds.fn[k];
-    nb.fs[q] = bonds.fs[k];
+    nb.fs.set(q, bonds.fs[k]);
     nb.mt[q] = bonds.mt[k];
-    nb.mb[q] = bonds.mb[k];
+    nb.mb.set(q, bonds.mb[k]);
   }
   bonds = std::move(nb);
   if (!external_force.empty()) {
@@ -1659,8 +1664,8 @@ void World::sort_spatially() {
     int a = inverse[bonds.i[k]], b = inverse[bonds.j[k]];
     if (a > b) {
       std::swap(a, b);
-      bonds.fs[k] = -bonds.fs[k];  // forces and moments are stored as acting on the second particle
-      bonds.mb[k] = -bonds.mb[k];
+      bonds.fs.set(k, -bonds.fs[k]);  // forces and moments are stored as acting on the second particle
+      bonds.mb.set(k, -bonds.mb[k]);
       // the twist about the (reversed) normal keeps its sign: -(-m) along -n
     }
     bonds.i[k] = a;
@@ -1824,9 +1829,9 @@ void World::save(std::ostream& out) const {
   w.vec(bonds.state);
   w.vec(bonds.radius);
   w.vec(bonds.fn);
-  w.vec(bonds.fs);
+  w.vec(bonds.fs.rows());
   w.vec(bonds.mt);
-  w.vec(bonds.mb);
+  w.vec(bonds.mb.rows());
   w.vec(bonds.strength_scale);
   w.vec(bonds.props);
   w.pod(bonds.moment_factor);
@@ -1901,9 +1906,12 @@ void World::load(std::istream& in) {
   r.vec(bonds.state);
   r.vec(bonds.radius);
   r.vec(bonds.fn);
-  r.vec(bonds.fs);
+  std::vector<Vec3> rows;
+  r.vec(rows);
+  bonds.fs.assign_rows(rows);
   r.vec(bonds.mt);
-  r.vec(bonds.mb);
+  r.vec(rows);
+  bonds.mb.assign_rows(rows);
   if (version2)
     bonds.strength_scale.assign(bonds.i.size(), 1.0);
   else
@@ -2022,7 +2030,8 @@ uint64_t World::state_hash() const {
   mix(contacts.shear.data(), contacts.shear.size() * sizeof(Vec3));
   mix(wall_contacts.shear.data(), wall_contacts.shear.size() * sizeof(Vec3));
   mix(bonds.fn.data(), bonds.fn.size() * sizeof(double));
-  mix(bonds.fs.data(), bonds.fs.size() * sizeof(Vec3));
+  const std::vector<Vec3> fs_rows = bonds.fs.rows();  // hashed as rows, as before the columns
+  mix(fs_rows.data(), fs_rows.size() * sizeof(Vec3));
   mix(bonds.state.data(), bonds.state.size());
   mix(bonds.strength_scale.data(), bonds.strength_scale.size() * sizeof(double));
   mix(&step_index, sizeof step_index);

@@ -276,7 +276,8 @@ class World {
   // their loads added to the particles as the contact pairs' are.
   // With fused bonded contacts (routed_) the lanes also run the linear contact of the bonded pair.
   template <bool kNormalDash, bool kShearDash>
-  void bond_block(int t, int32_t i0, int32_t i1);
+  // top: the largest particle index the block's bonds touch.
+  void bond_block(int t, int32_t i0, int32_t i1, int32_t top);
   // The pairs' (first[q], second[q]) contact properties and dashpots into the arrays, q < n; with
   // one material the batch holds its properties already and only the dashpots are computed.
   template <bool kNormalDash, bool kShearDash>
@@ -327,17 +328,22 @@ class World {
   bool bounds_valid_ = false;
   std::vector<int32_t> c_first_;       // CSR: contacts of particle i are [c_first_[i], c_first_[i+1])
   std::vector<uint8_t> c_flag_;        // 1: the pair's shear force may be non-zero
-  // CSR of the bonds by their first particle i (< j): bonds of i are bond_by_i_[bb_first_[i] ..
-  // bb_first_[i+1]), k ascending. The sweep runs them with i's block, like i's contact pairs.
+  // CSR of the bonds by their first particle i (< j), the bond list being kept in that order
+  // (BondList::sort_by_first): bonds of i are [bb_first_[i], bb_first_[i+1]). The sweep runs them
+  // with i's block, like i's contact pairs.
   std::vector<int32_t> bb_first_;
-  std::vector<int32_t> bond_by_i_;
   size_t planned_bonds_ = 0;
-  // Fused bonded contacts: bond_contact_[q] is the contact-list index of bond bond_by_i_[q]'s pair
-  // (-1: not a candidate), and the touch test runs over the other candidates only, by particle
-  // free_k_[free_first_[i] .. free_first_[i+1]) (contact-list indices, ascending).
+  BondConstants bond_constants_;
+  // Fused bonded contacts: bond_cidx_[k] is the contact-list index of bond k's pair where
+  // bond_chas_[k] is 1 (0 and 0.0: not a candidate; bond_cidx_top_ the largest index), and the
+  // touch test runs over the other candidates only, by particle free_k_[free_first_[i] ..
+  // free_first_[i+1]) (contact-list indices, ascending).
   bool routed_ = false;
   bool planned_fuse_ = false;
-  std::vector<int32_t> bond_contact_, free_first_, free_k_;
+  std::vector<int32_t> bond_cidx_;
+  std::vector<double> bond_chas_;
+  int32_t bond_cidx_top_ = 0;
+  std::vector<int32_t> free_first_, free_k_;
   std::vector<uint8_t> routed_pair_;
   std::vector<int32_t> part_bounds_;   // T + 1 partition boundaries (saved: restarts repeat them)
   std::vector<PartitionPlan> parts_;

@@ -296,8 +296,8 @@ TEST_CASE("the batched bond law gives bond_one's results bit for bit, failures i
       w.bonds.add(a, b, static_cast<uint8_t>(k % 2), 0.7 * std::min(ri, rj));
       w.bonds.fn[k] = u(-5.0, 5.0);
       const Vec3 fs = vec(3.0), mb = vec(2e-3);
-      w.bonds.fs[k] = k % 7 == 0 ? Vec3::Zero() : Vec3(fs - fs.dot(axis) * axis);
-      w.bonds.mb[k] = k % 5 == 0 ? Vec3::Zero() : Vec3(mb - mb.dot(axis) * axis);
+      w.bonds.fs.set(k, k % 7 == 0 ? Vec3::Zero() : Vec3(fs - fs.dot(axis) * axis));
+      w.bonds.mb.set(k, k % 5 == 0 ? Vec3::Zero() : Vec3(mb - mb.dot(axis) * axis));
       w.bonds.mt[k] = u(-1e-3, 1e-3);
       w.bonds.strength_scale[k] = u(0.5, 1.5);
       if (k % 11 == 0) w.bonds.state[k] = kBondBrokenShear;  // broken before: no output
