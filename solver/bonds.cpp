@@ -169,7 +169,10 @@ namespace {
 // bond's before the torques. Lanes whose bond is broken or fails now carry the contact alone;
 // lanes whose pair does not touch carry no contact and leave it no shear force.
 template <bool kContact, bool kNormalDash, bool kShearDash>
-CONEDEM_BOND_LAW_CLONES bool bond_law(BondBatch& b, const BondLanes& v, int m, double dt) {
+CONEDEM_BOND_LAW_CLONES bool bond_law(BondBatch& b, const BondLanes& lanes, int m, double dt) {
+  // A local copy: its pointers stay in registers, where the batch's stores could (for all the
+  // compiler knows) overwrite the caller's.
+  const BondLanes v = lanes;
   // The unit normal in a loop of its own, as in pair_law: its square root and divisions are one
   // chain per bond, and a short loop keeps more bonds' chains in flight (on AVX2, penetrate
   // 1.013 x; docs/benchmarks.md, "Whole-row loads").
