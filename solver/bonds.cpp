@@ -185,6 +185,7 @@ CONEDEM_BOND_LAW_CLONES bool bond_law(BondBatch& b, const BondLanes& lanes, int 
     b.dy[q] = dy * inv_dist;
     b.dz[q] = dz * inv_dist;
     b.dist[q] = dist;
+    b.lawd[q] = v.state[q] == kBondIntact ? 1.0 : 0.0;
   }
 #pragma omp simd
   for (int q = 0; q < m; ++q) {
@@ -327,8 +328,8 @@ CONEDEM_BOND_LAW_CLONES bool bond_law(BondBatch& b, const BondLanes& lanes, int 
 }
 
 // Lanes [0, m) of the batch as bonds [s, s + m): the two particles' kinematics by transposing
-// gathers (solver/gather.hpp; the pass is bound by its count of memory operations), and which
-// bonds are intact. `top`: no particle index of these bonds exceeds it.
+// gathers (solver/gather.hpp; the pass is bound by its count of memory operations). `top`: no
+// particle index of these bonds exceeds it.
 inline void gather_bonds(BondBatch& b, int m, const BondList& bl, size_t s, const ParticleStore& p, int32_t top) {
   const int32_t* const pi = bl.i.data() + s;
   const int32_t* const pj = bl.j.data() + s;
@@ -337,8 +338,6 @@ inline void gather_bonds(BondBatch& b, int m, const BondList& bl, size_t s, cons
   gather_rows3_diff(p.vel.data()->data(), pi, pj, m, b.dvx, b.dvy, b.dvz, particle_rows);
   gather_rows3(p.angvel.data()->data(), pi, m, b.wix, b.wiy, b.wiz, particle_rows);
   gather_rows3(p.angvel.data()->data(), pj, m, b.wjx, b.wjy, b.wjz, particle_rows);
-  const uint8_t* const state = bl.state.data() + s;
-  for (int q = 0; q < m; ++q) b.lawd[q] = state[q] == kBondIntact ? 1.0 : 0.0;
 }
 
 // The bonds among [s, s + m) that failed in this batch, marked broken (bond_law zeroed them).
@@ -406,7 +405,8 @@ BondLanes::BondLanes(const BondConstants& c, BondList& bl, size_t s)
       mt(bl.mt.data() + s),
       mbx(bl.mb.x.data() + s),
       mby(bl.mb.y.data() + s),
-      mbz(bl.mb.z.data() + s) {}
+      mbz(bl.mb.z.data() + s),
+      state(bl.state.data() + s) {}
 
 void World::bond_range(size_t k0, size_t k1, double* const out) {
   BondBatch b;
@@ -449,7 +449,9 @@ void World::bond_block(int t, int32_t i0, int32_t i1, int32_t top) {
       // (a pair that is not a candidate gathers contact 0 and is not used).
       const int32_t* const cidx = bond_cidx_.data() + s;
       lanes.chas = bond_chas_.data() + s;
-      gather_rows3(shear->data(), cidx, m, b.csx, b.csy, b.csz, row_loads(bond_cidx_top_, contacts.shear.size()));
+      int32_t top_c = 0;
+      for (int q = 0; q < m; ++q) top_c = std::max(top_c, cidx[q]);
+      gather_rows3(shear->data(), cidx, m, b.csx, b.csy, b.csz, row_loads(top_c, contacts.shear.size()));
       contact_props<kNormalDash, kShearDash>(bonds.i.data() + s, bonds.j.data() + s, m, b.ckn, b.cks, b.cmu, b.ccn,
                                              b.ccs);
       failures = bond_law<true, kNormalDash, kShearDash>(b, lanes, m, dt_s);

@@ -94,6 +94,7 @@ struct BondConstants {
 struct BondLanes {
   const double *ri, *rj, *kn_area, *ks_area, *kn_inertia, *ks_polar, *sigma_area, *tau_area, *tan_phi, *fail_c;
   double *fn, *fsx, *fsy, *fsz, *mt, *mbx, *mby, *mbz;
+  const uint8_t* state;          // BondState: the law applies to the intact bonds only
   const double* chas = nullptr;  // fused contacts: 1 where the bonded pair is a candidate
   BondLanes(const BondConstants& c, BondList& bl, size_t s);
 };

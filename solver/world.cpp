@@ -593,7 +593,6 @@ void World::plan_lists() {
   routed_ = false;
   bond_cidx_.assign(nb, 0);
   bond_chas_.assign(nb, 0.0);
-  bond_cidx_top_ = 0;
   if (fuse_bonded_contacts && !extras_ && nb > 0) {
     routed_pair_.assign(nc, 0);
     for (size_t b = 0; b < nb; ++b) {
@@ -605,7 +604,6 @@ void World::plan_lists() {
             routed_pair_[k] = 1;
             bond_cidx_[b] = k;
             bond_chas_[b] = 1.0;
-            bond_cidx_top_ = std::max(bond_cidx_top_, k);
             routed_ = true;
           }
           break;

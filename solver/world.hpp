@@ -335,14 +335,13 @@ class World {
   size_t planned_bonds_ = 0;
   BondConstants bond_constants_;
   // Fused bonded contacts: bond_cidx_[k] is the contact-list index of bond k's pair where
-  // bond_chas_[k] is 1 (0 and 0.0: not a candidate; bond_cidx_top_ the largest index), and the
+  // bond_chas_[k] is 1 (0 and 0.0: not a candidate), and the
   // touch test runs over the other candidates only, by particle free_k_[free_first_[i] ..
   // free_first_[i+1]) (contact-list indices, ascending).
   bool routed_ = false;
   bool planned_fuse_ = false;
   std::vector<int32_t> bond_cidx_;
   std::vector<double> bond_chas_;
-  int32_t bond_cidx_top_ = 0;
   std::vector<int32_t> free_first_, free_k_;
   std::vector<uint8_t> routed_pair_;
   std::vector<int32_t> part_bounds_;   // T + 1 partition boundaries (saved: restarts repeat them)
