@@ -76,8 +76,8 @@ namespace {
 // (c / 2) |M_t|. The same decisions up to rounding, with one division and no square root
 // instead of four divisions and two square roots (the batched law's failure loop was bound by
 // them). bond_one and the batched law share these, so they stay bit for bit alike.
-// sigma_area = sigma_c A, tau_area = tau_c A, c = 4 beta / R_b: per bond constants
-// (BondConstants), formed in bond_one as there.
+// sigma_area = sigma_c A, tau_area = tau_c A, c = 4 beta / R_b, formed in bond_one and in the
+// batched law alike.
 inline bool breaks_in_tension(double fn, double mb2, double sigma_area, double c) {
   const double u = sigma_area - fn;
   return (u <= 0.0) | ((c * c) * mb2 >= u * u);  // | not ||: no branch, so the loop vectorises
@@ -169,10 +169,29 @@ namespace {
 // bond's before the torques. Lanes whose bond is broken or fails now carry the contact alone;
 // lanes whose pair does not touch carry no contact and leave it no shear force.
 template <bool kContact, bool kNormalDash, bool kShearDash>
-CONEDEM_BOND_LAW_CLONES bool bond_law(BondBatch& b, const BondLanes& lanes, int m, double dt) {
+CONEDEM_BOND_LAW_CLONES bool bond_law(BondBatch& b, const BondLanes& lanes, int m, double dt, double beta) {
   // A local copy: its pointers stay in registers, where the batch's stores could (for all the
   // compiler knows) overwrite the caller's.
   const BondLanes v = lanes;
+  // The lanes' constants from the layer's properties and the bond's radius and strength scale,
+  // bond_one's expressions. Formed here rather than read from a table kept in the bonds' order:
+  // the table streamed 64 bytes more per bond and step, and the bonded model ran 1.07-1.10 x
+  // faster without it in five of six runs (0.955 x in the host's fastest minutes;
+  // docs/benchmarks.md, "Bonds in sweep order, read in place").
+#pragma omp simd
+  for (int q = 0; q < m; ++q) {
+    const double rb = v.rb[q], scale = v.scale[q];
+    const double area = M_PI * rb * rb;
+    const double inertia = 0.25 * M_PI * rb * rb * rb * rb;
+    const double polar = 0.5 * M_PI * rb * rb * rb * rb;
+    b.kn_area[q] = b.lkn[q] * area;
+    b.ks_area[q] = b.lks[q] * area;
+    b.kn_inertia[q] = b.lkn[q] * inertia;
+    b.ks_polar[q] = b.lks[q] * polar;
+    b.sigma_area[q] = (b.lsig[q] * scale) * area;
+    b.tau_area[q] = (b.ltau[q] * scale) * area;
+    b.fail_c[q] = 4.0 * beta / rb;
+  }
   // The unit normal in a loop of its own, as in pair_law: its square root and divisions are one
   // chain per bond, and a short loop keeps more bonds' chains in flight (on AVX2, penetrate
   // 1.013 x; docs/benchmarks.md, "Whole-row loads").
@@ -191,7 +210,7 @@ CONEDEM_BOND_LAW_CLONES bool bond_law(BondBatch& b, const BondLanes& lanes, int 
   for (int q = 0; q < m; ++q) {
     const double dist = b.dist[q];
     const double nx = b.dx[q], ny = b.dy[q], nz = b.dz[q];
-    const double ri = v.ri[q], rj = v.rj[q];
+    const double ri = b.ri[q], rj = b.rj[q];
     const double gap = (dist - ri) - rj;
     const double si = ri + 0.5 * gap, sj = rj + 0.5 * gap;
     b.si[q] = si;
@@ -213,7 +232,7 @@ CONEDEM_BOND_LAW_CLONES bool bond_law(BondBatch& b, const BondLanes& lanes, int 
     b.wby[q] = wb.y;
     b.wbz[q] = wb.z;
     b.spin[q] = 0.5 * lane_dot({wix + wjx, wiy + wjy, wiz + wjz}, n) * dt;
-    b.fn[q] = v.fn[q] + v.kn_area[q] * vn * dt;
+    b.fn[q] = v.fn[q] + b.kn_area[q] * vn * dt;
     if constexpr (kContact) {
       const double overlap = (ri + rj) - dist;
       double fn_c = b.ckn[q] * overlap;
@@ -227,13 +246,13 @@ CONEDEM_BOND_LAW_CLONES bool bond_law(BondBatch& b, const BondLanes& lanes, int 
   for (int q = 0; q < m; ++q) {
     const Lane3 n{b.dx[q], b.dy[q], b.dz[q]};
     const Lane3 fs = lane_turned_in_tangent_plane({v.fsx[q], v.fsy[q], v.fsz[q]}, n, b.spin[q]);
-    const double cs = v.ks_area[q] * dt;
+    const double cs = b.ks_area[q] * dt;
     b.fsx[q] = fs.x - cs * b.vtx[q];
     b.fsy[q] = fs.y - cs * b.vty[q];
     b.fsz[q] = fs.z - cs * b.vtz[q];
-    b.mt[q] = v.mt[q] - v.ks_polar[q] * b.wtw[q] * dt;
+    b.mt[q] = v.mt[q] - b.ks_polar[q] * b.wtw[q] * dt;
     const Lane3 mb = lane_turned_in_tangent_plane({v.mbx[q], v.mby[q], v.mbz[q]}, n, b.spin[q]);
-    const double cb = v.kn_inertia[q] * dt;
+    const double cb = b.kn_inertia[q] * dt;
     b.mbx[q] = mb.x - cb * b.wbx[q];
     b.mby[q] = mb.y - cb * b.wby[q];
     b.mbz[q] = mb.z - cb * b.wbz[q];
@@ -275,9 +294,9 @@ CONEDEM_BOND_LAW_CLONES bool bond_law(BondBatch& b, const BondLanes& lanes, int 
     const double mbx = b.mbx[q], mby = b.mby[q], mbz = b.mbz[q];
     const double mb2 = (mbx * mbx + mby * mby) + mbz * mbz;
     const double fs2 = (fsx * fsx + fsy * fsy) + fsz * fsz;
-    const double fn = b.fn[q], c = v.fail_c[q];
-    const bool tension = breaks_in_tension(fn, mb2, v.sigma_area[q], c);
-    const bool shear = breaks_in_shear(fn, fs2, b.mt[q], v.tau_area[q], c, v.tan_phi[q]);
+    const double fn = b.fn[q], c = b.fail_c[q];
+    const bool tension = breaks_in_tension(fn, mb2, b.sigma_area[q], c);
+    const bool shear = breaks_in_shear(fn, fs2, b.mt[q], b.tau_area[q], c, b.tan_phi[q]);
     const double failed = b.lawd[q] == 0.0 ? 0.0 : (tension ? 1.0 : (shear ? 2.0 : 0.0));
     b.failed[q] = failed;
     worst = failed > worst ? failed : worst;
@@ -328,8 +347,8 @@ CONEDEM_BOND_LAW_CLONES bool bond_law(BondBatch& b, const BondLanes& lanes, int 
 }
 
 // Lanes [0, m) of the batch as bonds [s, s + m): the two particles' kinematics by transposing
-// gathers (solver/gather.hpp; the pass is bound by its count of memory operations). `top`: no
-// particle index of these bonds exceeds it.
+// gathers (solver/gather.hpp; the pass is bound by its count of memory operations), their radii
+// and the bonds' layer properties. `top`: no particle index of these bonds exceeds it.
 inline void gather_bonds(BondBatch& b, int m, const BondList& bl, size_t s, const ParticleStore& p, int32_t top) {
   const int32_t* const pi = bl.i.data() + s;
   const int32_t* const pj = bl.j.data() + s;
@@ -338,6 +357,30 @@ inline void gather_bonds(BondBatch& b, int m, const BondList& bl, size_t s, cons
   gather_rows3_diff(p.vel.data()->data(), pi, pj, m, b.dvx, b.dvy, b.dvz, particle_rows);
   gather_rows3(p.angvel.data()->data(), pi, m, b.wix, b.wiy, b.wiz, particle_rows);
   gather_rows3(p.angvel.data()->data(), pj, m, b.wjx, b.wjy, b.wjz, particle_rows);
+  const double* const radius = p.radius.data();
+  for (int q = 0; q < m; ++q) {
+    b.ri[q] = radius[pi[q]];
+    b.rj[q] = radius[pj[q]];
+  }
+  // The layers' properties: a batch of neighbouring bonds nearly always lies in one layer, whose
+  // values fill the lanes; otherwise lane by lane.
+  const uint8_t* const layer = bl.layer.data() + s;
+  bool one_layer = true;
+  for (int q = 1; q < m; ++q) one_layer &= layer[q] == layer[0];
+  if (one_layer) {
+    const BondLayerProps& pr = bl.props[layer[0]];
+    const double tan_phi = bl.mohr_coulomb ? pr.tan_friction : 0.0;
+    for (int q = 0; q < m; ++q) {
+      b.lkn[q] = pr.kn_pa_m, b.lks[q] = pr.ks_pa_m, b.lsig[q] = pr.tensile_strength_pa;
+      b.ltau[q] = pr.shear_strength_pa, b.tan_phi[q] = tan_phi;
+    }
+  } else {
+    for (int q = 0; q < m; ++q) {
+      const BondLayerProps& pr = bl.props[layer[q]];
+      b.lkn[q] = pr.kn_pa_m, b.lks[q] = pr.ks_pa_m, b.lsig[q] = pr.tensile_strength_pa;
+      b.ltau[q] = pr.shear_strength_pa, b.tan_phi[q] = bl.mohr_coulomb ? pr.tan_friction : 0.0;
+    }
+  }
 }
 
 // The bonds among [s, s + m) that failed in this batch, marked broken (bond_law zeroed them).
@@ -348,56 +391,9 @@ void mark_failures(const BondBatch& b, int m, BondList& bl, size_t s) {
 
 }  // namespace
 
-void BondConstants::compute(const BondList& bl, const double* particle_radius) {
-  const size_t nb = bl.size();
-  for (auto* a : {&ri, &rj, &kn_area, &ks_area, &kn_inertia, &ks_polar, &sigma_area, &tau_area, &tan_phi, &fail_c})
-    a->resize(nb);
-  const double beta = bl.moment_factor;
-  for (size_t k = 0; k < nb; ++k) {
-    const BondLayerProps& pr = bl.props[bl.layer[k]];
-    const double rb = bl.radius[k], scale = bl.strength_scale[k];
-    // bond_one's expressions, so that the products round as there.
-    const double area = bond_area(rb), inertia = bond_inertia(rb), polar = bond_polar(rb);
-    ri[k] = particle_radius[bl.i[k]];
-    rj[k] = particle_radius[bl.j[k]];
-    kn_area[k] = pr.kn_pa_m * area;
-    ks_area[k] = pr.ks_pa_m * area;
-    kn_inertia[k] = pr.kn_pa_m * inertia;
-    ks_polar[k] = pr.ks_pa_m * polar;
-    sigma_area[k] = (pr.tensile_strength_pa * scale) * area;
-    tau_area[k] = (pr.shear_strength_pa * scale) * area;
-    tan_phi[k] = bl.mohr_coulomb ? pr.tan_friction : 0.0;
-    fail_c[k] = 4.0 * beta / rb;
-  }
-  props = bl.props;
-  moment_factor = bl.moment_factor;
-  mohr_coulomb = bl.mohr_coulomb;
-}
-
-bool BondConstants::stale(const BondList& bl) const {
-  if (ri.size() != bl.size() || moment_factor != bl.moment_factor || mohr_coulomb != bl.mohr_coulomb ||
-      props.size() != bl.props.size())
-    return true;
-  for (size_t l = 0; l < props.size(); ++l) {
-    const BondLayerProps &a = props[l], &c = bl.props[l];
-    if (a.kn_pa_m != c.kn_pa_m || a.ks_pa_m != c.ks_pa_m || a.tensile_strength_pa != c.tensile_strength_pa ||
-        a.shear_strength_pa != c.shear_strength_pa || a.tan_friction != c.tan_friction)
-      return true;
-  }
-  return false;
-}
-
-BondLanes::BondLanes(const BondConstants& c, BondList& bl, size_t s)
-    : ri(c.ri.data() + s),
-      rj(c.rj.data() + s),
-      kn_area(c.kn_area.data() + s),
-      ks_area(c.ks_area.data() + s),
-      kn_inertia(c.kn_inertia.data() + s),
-      ks_polar(c.ks_polar.data() + s),
-      sigma_area(c.sigma_area.data() + s),
-      tau_area(c.tau_area.data() + s),
-      tan_phi(c.tan_phi.data() + s),
-      fail_c(c.fail_c.data() + s),
+BondLanes::BondLanes(BondList& bl, size_t s)
+    : rb(bl.radius.data() + s),
+      scale(bl.strength_scale.data() + s),
       fn(bl.fn.data() + s),
       fsx(bl.fs.x.data() + s),
       fsy(bl.fs.y.data() + s),
@@ -410,13 +406,11 @@ BondLanes::BondLanes(const BondConstants& c, BondList& bl, size_t s)
 
 void World::bond_range(size_t k0, size_t k1, double* const out) {
   BondBatch b;
-  BondConstants constants;
-  constants.compute(bonds, p.radius.data());
   const int32_t top = static_cast<int32_t>(p.size()) - 1;
   for (size_t s = k0; s < k1; s += BondBatch::kSize) {
     const int m = static_cast<int>(std::min<size_t>(BondBatch::kSize, k1 - s));
     gather_bonds(b, m, bonds, s, p, top);
-    if (bond_law<false, false, false>(b, BondLanes(constants, bonds, s), m, dt_s)) mark_failures(b, m, bonds, s);
+    if (bond_law<false, false, false>(b, BondLanes(bonds, s), m, dt_s, bonds.moment_factor)) mark_failures(b, m, bonds, s);
     for (int q = 0; q < m; ++q) {
       if (b.lawd[q] == 0.0 || b.failed[q] != 0.0) continue;
       double* o = out + 9 * (s + q);
@@ -442,7 +436,7 @@ void World::bond_block(int t, int32_t i0, int32_t i1, int32_t top) {
   for (int32_t s = k0; s < k1; s += BondBatch::kSize) {
     const int m = std::min<int32_t>(BondBatch::kSize, k1 - s);
     gather_bonds(b, m, bonds, static_cast<size_t>(s), p, top);
-    BondLanes lanes(bond_constants_, bonds, static_cast<size_t>(s));
+    BondLanes lanes(bonds, static_cast<size_t>(s));
     bool failures;
     if (fused) {
       // The bonded pairs' contacts in the same lanes: their stored shear forces and properties
@@ -454,7 +448,7 @@ void World::bond_block(int t, int32_t i0, int32_t i1, int32_t top) {
       gather_rows3(shear->data(), cidx, m, b.csx, b.csy, b.csz, row_loads(top_c, contacts.shear.size()));
       contact_props<kNormalDash, kShearDash>(bonds.i.data() + s, bonds.j.data() + s, m, b.ckn, b.cks, b.cmu, b.ccn,
                                              b.ccs);
-      failures = bond_law<true, kNormalDash, kShearDash>(b, lanes, m, dt_s);
+      failures = bond_law<true, kNormalDash, kShearDash>(b, lanes, m, dt_s, bonds.moment_factor);
       // Branch-free (about one bonded pair in five does not touch, at random): every lane with a
       // pair writes its shear force back (zero where it does not touch) and its flag; a lane
       // without one writes into a dummy.
@@ -468,7 +462,7 @@ void World::bond_block(int t, int32_t i0, int32_t i1, int32_t top) {
         *fl = static_cast<uint8_t>(b.ctouch[q] != 0.0);
       }
     } else {
-      failures = bond_law<false, false, false>(b, lanes, m, dt_s);
+      failures = bond_law<false, false, false>(b, lanes, m, dt_s, bonds.moment_factor);
     }
     if (failures) mark_failures(b, m, bonds, static_cast<size_t>(s));
     const int32_t* const pi = bonds.i.data() + s;

@@ -66,37 +66,14 @@ struct BondList {
   void clear();
 };
 
-// Per-bond constants of the batched law, in bond order: the particles' radii and the products of
-// stiffness, strength and section that bond_one forms from the layer's properties at every step
-// (the same operations in the same order, so the batched law stays bit for bit bond_one's).
-// The World derives them when it plans its lists and again when the layers' properties, the
-// moment factor or the strength model change; edit particle radii, bond radii or strength scales
-// before stepping (or call World::invalidate()).
-struct BondConstants {
-  std::vector<double> ri, rj;                   // particle radii (m)
-  std::vector<double> kn_area, ks_area;         // k_n A, k_s A (N/m)
-  std::vector<double> kn_inertia, ks_polar;     // k_n I, k_s J (N m)
-  std::vector<double> sigma_area, tau_area;     // sigma_c A, tau_c A (N), the strength scale included
-  std::vector<double> tan_phi;                  // tan(friction angle), zero unless Mohr-Coulomb
-  std::vector<double> fail_c;                   // 4 beta / R_b (1/m): the moments' weight in the failure tests
-  // The layers' properties, moment factor and strength model they were derived from.
-  std::vector<BondLayerProps> props;
-  double moment_factor = 0.0;
-  bool mohr_coulomb = false;
-
-  void compute(const BondList& bl, const double* particle_radius);
-  // Whether the bond list's layers, moment factor or strength model differ from those used.
-  bool stale(const BondList& bl) const;
-};
-
-// The lanes [0, m) of a batch as bonds [s, s + m) of the list: pointers into the constants and,
-// read and written in place, the stored forces and moments.
+// The lanes [0, m) of a batch as bonds [s, s + m) of the list: pointers to their radii and
+// strength scales and, read and written in place, their stored forces and moments.
 struct BondLanes {
-  const double *ri, *rj, *kn_area, *ks_area, *kn_inertia, *ks_polar, *sigma_area, *tau_area, *tan_phi, *fail_c;
+  const double *rb, *scale;
   double *fn, *fsx, *fsy, *fsz, *mt, *mbx, *mby, *mbz;
   const uint8_t* state;          // BondState: the law applies to the intact bonds only
   const double* chas = nullptr;  // fused contacts: 1 where the bonded pair is a candidate
-  BondLanes(const BondConstants& c, BondList& bl, size_t s);
+  BondLanes(BondList& bl, size_t s);
 };
 
 // Operands and intermediates of the bond law for a batch of consecutive bonds, structure of
@@ -106,6 +83,13 @@ struct BondBatch {
   alignas(64) double dx[kSize], dy[kSize], dz[kSize];
   alignas(64) double dvx[kSize], dvy[kSize], dvz[kSize];  // v_j - v_i
   alignas(64) double wix[kSize], wiy[kSize], wiz[kSize], wjx[kSize], wjy[kSize], wjz[kSize];
+  alignas(64) double ri[kSize], rj[kSize];  // the particles' radii
+  // the layer's properties (k_n, k_s, sigma_c, tau_c; tan phi, zero unless Mohr-Coulomb) and the
+  // constants the law forms from them with the bond's radius and strength scale (k_n A, k_s A,
+  // k_n I, k_s J, sigma_c A, tau_c A, 4 beta / R_b), as bond_one forms them
+  alignas(64) double lkn[kSize], lks[kSize], lsig[kSize], ltau[kSize], tan_phi[kSize];
+  alignas(64) double kn_area[kSize], ks_area[kSize], kn_inertia[kSize], ks_polar[kSize];
+  alignas(64) double sigma_area[kSize], tau_area[kSize], fail_c[kSize];
   // the bond's new forces and moments, before the failure test
   alignas(64) double fn[kSize], fsx[kSize], fsy[kSize], fsz[kSize], mt[kSize], mbx[kSize], mby[kSize], mbz[kSize];
   // intermediate

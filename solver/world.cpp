@@ -586,7 +586,6 @@ void World::plan_lists() {
   for (size_t k = 0; k < nb; ++k) ++bb_first_[bonds.i[k] + 1];
   for (int32_t i = 0; i < n; ++i) bb_first_[i + 1] += bb_first_[i];
   planned_bonds_ = nb;
-  bond_constants_.compute(bonds, p.radius.data());
   // Fused bonded contacts: each bond's pair found among i's candidates (a short run), one bond
   // per pair; the touch test then skips those pairs.
   planned_fuse_ = fuse_bonded_contacts;
@@ -1398,7 +1397,6 @@ void World::step() {
                                c_first_.size() != p.size() + 1 || scratch_.empty() ||
                                scratch_[0].wall_force.size() != walls.size();
   if (structure_stale || !bounds_valid_) plan(structure_stale);
-  if (bond_constants_.stale(bonds)) bond_constants_.compute(bonds, p.radius.data());
   const bool timed = choose_touch_test();
   touch_branch_steps_ += touch_branch_;
   if (timed) {

@@ -333,7 +333,6 @@ class World {
   // with i's block, like i's contact pairs.
   std::vector<int32_t> bb_first_;
   size_t planned_bonds_ = 0;
-  BondConstants bond_constants_;
   // Fused bonded contacts: bond_cidx_[k] is the contact-list index of bond k's pair where
   // bond_chas_[k] is 1 (0 and 0.0: not a candidate), and the
   // touch test runs over the other candidates only, by particle free_k_[free_first_[i] ..
