@@ -1,4 +1,5 @@
 // Parallel bonds (Potyondy & Cundall 2004) against closed forms.
+#include <algorithm>
 #include <catch2/catch.hpp>
 #include <cmath>
 #include <cstring>
@@ -366,6 +367,38 @@ TEST_CASE("a loaded bonded sample on two threads repeats and restarts bit for bi
   resumed.run(1500);
   CHECK(resumed.state_hash() == a.state_hash());
   CHECK(resumed.bonds.counts().intact == c.intact);
+}
+
+TEST_CASE("bonds listed in another order run the same once sorted by first particle", "[bonds][determinism]") {
+  // The world keeps its bonds in the order of their first particle, stably, which is the order
+  // its sweep runs them in. A list with the particles' runs of bonds reversed (each run's own
+  // order kept) sorts back into the same list, so the run is the same bit for bit.
+  BondLayerProps weak;
+  weak.tensile_strength_pa = weak.shear_strength_pa = 2e4;
+  const World base = stirred_bonded_lattice(weak, 5);
+  const BondList& bl = base.bonds;
+  REQUIRE(std::is_sorted(bl.i.begin(), bl.i.end()));
+  std::vector<size_t> order(bl.size());
+  for (size_t k = 0; k < order.size(); ++k) order[k] = k;
+  std::stable_sort(order.begin(), order.end(), [&](size_t a, size_t b) { return bl.i[a] > bl.i[b]; });
+  World shuffled = base;
+  BondList reordered;
+  reordered.props = bl.props;
+  reordered.moment_factor = bl.moment_factor;
+  reordered.mohr_coulomb = bl.mohr_coulomb;
+  for (size_t k : order) reordered.add(bl.i[k], bl.j[k], bl.layer[k], bl.radius[k], bl.strength_scale[k]);
+  shuffled.bonds = reordered;
+  REQUIRE_FALSE(std::is_sorted(shuffled.bonds.i.begin(), shuffled.bonds.i.end()));
+
+  World straight = base;
+  straight.run(2000);
+  shuffled.run(2000);
+  CHECK(std::is_sorted(shuffled.bonds.i.begin(), shuffled.bonds.i.end()));
+  CHECK(shuffled.bonds.j == straight.bonds.j);
+  CHECK(shuffled.bonds.state == straight.bonds.state);
+  CHECK(shuffled.state_hash() == straight.state_hash());
+  const BondCounts c = straight.bonds.counts();
+  CHECK(c.broken_tension + c.broken_shear > 0);  // the failures' bookkeeping is in the comparison
 }
 
 TEST_CASE("on a bonded sample the touch test's forms find the same free pairs, bit for bit",
