@@ -28,6 +28,9 @@ struct BenchResult {
   std::vector<double> thread_busy_s;  // per thread: seconds on its partitions of the sweep (World::sweep_busy_s)
 };
 
+// A state hash as 16 hexadecimal digits (the bench lines' "state_hash").
+std::string hex_hash(uint64_t h);
+
 // "settle": a lattice with 50 nm gaps falling into a 0.12 m box; "dense": the same lattice
 // pre-compressed by its own weight, at rest.
 World make_bench_world(const std::string& problem, size_t n, int threads);
@@ -40,9 +43,6 @@ BenchResult run_bench(const std::string& problem, size_t n, long long steps, int
 // and the wall time the whole push to the target depth takes at the measured rate.
 // fuse_bonded_contacts: World::fuse_bonded_contacts (false: the bonded pairs' contacts through the
 // touch test, to compare the two forms).
-// A state hash as 16 hexadecimal digits (the bench lines' "state_hash").
-std::string hex_hash(uint64_t h);
-
 json run_penetrate_bench(Scenario s, long long steps, int threads, const std::string& cache_dir,
                          TouchTest touch_test = TouchTest::kAuto, bool fuse_bonded_contacts = true);
 double peak_rss_mb();

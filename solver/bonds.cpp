@@ -48,9 +48,9 @@ BondCounts BondList::counts() const {
 
 void BondList::clear() { *this = BondList{}; }
 
-bool BondList::sort_by_first() {
+void BondList::sort_by_first() {
   const size_t nb = size();
-  if (std::is_sorted(i.begin(), i.end())) return false;
+  if (std::is_sorted(i.begin(), i.end())) return;
   std::vector<size_t> order(nb);
   for (size_t k = 0; k < nb; ++k) order[k] = k;
   std::stable_sort(order.begin(), order.end(), [&](size_t a, size_t b) { return i[a] < i[b]; });
@@ -62,7 +62,6 @@ bool BondList::sort_by_first() {
   permute(i), permute(j), permute(layer), permute(state), permute(radius), permute(fn);
   permute(fs.x), permute(fs.y), permute(fs.z), permute(mt), permute(mb.x), permute(mb.y), permute(mb.z);
   permute(strength_scale);
-  return true;
 }
 
 

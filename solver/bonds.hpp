@@ -59,8 +59,8 @@ struct BondList {
 
   size_t size() const { return i.size(); }
   // Reorders the bonds by their first particle, keeping the order of those with the same one
-  // (the force sweep's order). Returns false when they were in that order already.
-  bool sort_by_first();
+  // (the force sweep's order).
+  void sort_by_first();
   void add(int32_t a, int32_t b, uint8_t layer_index, double bond_radius, double strength_factor = 1.0);
   BondCounts counts() const;
   void clear();

@@ -275,8 +275,8 @@ class World {
   // The bond law on the intact bonds whose first particle lies in [i0, i1) (partition t's block),
   // their loads added to the particles as the contact pairs' are.
   // With fused bonded contacts (routed_) the lanes also run the linear contact of the bonded pair.
-  template <bool kNormalDash, bool kShearDash>
   // top: the largest particle index the block's bonds touch.
+  template <bool kNormalDash, bool kShearDash>
   void bond_block(int t, int32_t i0, int32_t i1, int32_t top);
   // The pairs' (first[q], second[q]) contact properties and dashpots into the arrays, q < n; with
   // one material the batch holds its properties already and only the dashpots are computed.
